@@ -1,0 +1,121 @@
+"""The face value that every stage passes on: a skin mesh, landmarks, regions' inputs, parts.
+
+Everything is in millimetres, +y up, the face looking along +z; ``_l``/``_r`` are the subject's
+own left and right (the subject's left is +x).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+import trimesh
+
+from fxgen.errors import MissingLandmarkError
+
+#: The landmarks every face is expected to carry (features name the ones they need).
+LANDMARK_NAMES: tuple[str, ...] = (
+    "forehead_center",
+    "glabella",
+    "eye_inner_corner_l",
+    "eye_inner_corner_r",
+    "eye_outer_corner_l",
+    "eye_outer_corner_r",
+    "lower_eyelid_l",
+    "lower_eyelid_r",
+    "eye_pouch_l",
+    "eye_pouch_r",
+    "cheek_l",
+    "cheek_r",
+    "nasolabial_l",
+    "nasolabial_r",
+    "mouth_corner_l",
+    "mouth_corner_r",
+    "dimple_l",
+    "dimple_r",
+    "nose_tip",
+    "chin",
+)
+
+#: Materials a part may name; the renderer maps each to a BSDF.
+PART_MATERIALS: tuple[str, ...] = ("sclera", "iris", "pupil", "cornea")
+
+
+@dataclass(frozen=True, eq=False)
+class Part:
+    """A separate, closed mesh that belongs to the face (an eyeball's sclera, iris, cornea...).
+
+    Attributes
+    ----------
+    mesh : trimesh.Trimesh
+        Closed mesh in millimetres, world frame.
+    material : str
+        One of :data:`PART_MATERIALS`.
+    """
+
+    mesh: trimesh.Trimesh
+    material: str
+
+
+@dataclass(frozen=True, eq=False)
+class Face:
+    """A face: skin mesh, named landmarks on it, separate parts, and its rendering tone.
+
+    Attributes
+    ----------
+    skin : trimesh.Trimesh
+        Closed, outward-facing skin surface in millimetres, built with ``process=False`` so
+        its vertex order never changes afterwards.
+    landmarks : Mapping[str, (3,) float]
+        Named points on the skin surface (millimetres).
+    parts : Mapping[str, Part]
+        Separate meshes, e.g. ``"eye_l.sclera"``; empty for a user mesh that has none.
+    skin_tone : float
+        0 (very light) to 1 (very dark); the renderer turns it into an albedo.
+    source : str
+        Where the face came from: ``"procedural"`` or the path of a user's mesh.
+    params : Mapping[str, float]
+        The parameters that built it (shape parameters and seed for a procedural head).
+    """
+
+    skin: trimesh.Trimesh
+    landmarks: Mapping[str, np.ndarray]
+    parts: Mapping[str, Part] = field(default_factory=dict)
+    skin_tone: float = 0.3
+    source: str = "procedural"
+    params: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        lm = {k: np.asarray(v, dtype=np.float64).reshape(3) for k, v in self.landmarks.items()}
+        object.__setattr__(self, "landmarks", MappingProxyType(lm))
+        object.__setattr__(self, "parts", MappingProxyType(dict(self.parts)))
+        object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
+
+    def landmark(self, name: str) -> np.ndarray:
+        """The landmark ``name`` as a (3,) array; :class:`MissingLandmarkError` if absent."""
+        try:
+            return self.landmarks[name]
+        except KeyError:
+            have = ", ".join(sorted(self.landmarks)) or "none"
+            raise MissingLandmarkError(
+                f"face from {self.source!r} has no landmark {name!r} (it has: {have})"
+            ) from None
+
+    def require_landmarks(self, names, *, feature: str) -> None:
+        """Raise :class:`MissingLandmarkError` naming the first of ``names`` the face lacks."""
+        for name in names:
+            if name not in self.landmarks:
+                have = ", ".join(sorted(self.landmarks)) or "none"
+                raise MissingLandmarkError(
+                    f"{feature} needs landmark {name!r}, which the face from {self.source!r} "
+                    f"lacks (it has: {have})"
+                )
+
+    def with_skin_vertices(self, vertices: np.ndarray) -> "Face":
+        """A copy whose skin has new vertex positions (same faces, same order)."""
+        skin = trimesh.Trimesh(
+            vertices=np.asarray(vertices, dtype=np.float64), faces=self.skin.faces, process=False
+        )
+        return Face(skin, self.landmarks, self.parts, self.skin_tone, self.source, self.params)
