@@ -1,20 +1,34 @@
-"""Faces: the built-in procedural head, user meshes, landmarks and regions."""
+"""Faces: the built-in procedural head, user meshes, landmarks and regions.
 
-from fxgen.face.model import LANDMARK_NAMES, PART_MATERIALS, Face, Part
-from fxgen.face.procedural import SHAPE_PARAMETERS, procedural_head
-from fxgen.face.loading import load_face, read_landmarks
-from fxgen.face.regions import Region, region_from_landmarks, region_from_vertices
+Names are imported on first use, so ``import fxgen.face.model`` stays light.
+"""
 
-__all__ = [
-    "LANDMARK_NAMES",
-    "PART_MATERIALS",
-    "Face",
-    "Part",
-    "SHAPE_PARAMETERS",
-    "procedural_head",
-    "load_face",
-    "read_landmarks",
-    "Region",
-    "region_from_landmarks",
-    "region_from_vertices",
-]
+from importlib import import_module
+
+_WHERE = {
+    "LANDMARK_NAMES": "fxgen.face.model",
+    "PART_MATERIALS": "fxgen.face.model",
+    "Face": "fxgen.face.model",
+    "Part": "fxgen.face.model",
+    "SHAPE_PARAMETERS": "fxgen.face.procedural",
+    "procedural_head": "fxgen.face.procedural",
+    "load_face": "fxgen.face.loading",
+    "read_landmarks": "fxgen.face.loading",
+    "Region": "fxgen.face.regions",
+    "region_from_landmarks": "fxgen.face.regions",
+    "region_from_vertices": "fxgen.face.regions",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        value = getattr(import_module(_WHERE[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'fxgen.face' has no attribute {name!r}")
+
+
+def __dir__():
+    return __all__

@@ -1,0 +1,53 @@
+"""The one place that turns numpy/trimesh geometry into Mitsuba meshes.
+
+The ``mi.Mesh`` constructor changes after Mitsuba 3.9.1; keep every mesh built here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None):
+    """A ``mi.Mesh`` with ``bsdf`` attached.
+
+    Parameters
+    ----------
+    name : str
+        Mesh name (shows in Mitsuba's scene listing).
+    vertices : (n, 3) float
+        Positions in millimetres.
+    faces : (m, 3) int
+        Triangles, counter-clockwise seen from outside.
+    bsdf : dict
+        A BSDF in the ``mi.load_dict`` convention.
+    normals : (n, 3) float, optional
+        Vertex normals; without them the mesh is shaded flat.
+    """
+    import mitsuba as mi
+
+    vertices = np.ascontiguousarray(vertices, dtype=np.float32)
+    faces = np.ascontiguousarray(faces, dtype=np.uint32)
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict(bsdf)
+    mesh = mi.Mesh(
+        name, len(vertices), len(faces), props, has_vertex_normals=normals is not None
+    )
+    set_geometry(mesh, vertices, faces, normals)
+    return mesh
+
+
+def set_geometry(mesh, vertices, faces=None, normals=None) -> None:
+    """Write new positions (and optionally faces and normals) into ``mesh`` in place."""
+    import mitsuba as mi
+
+    params = mi.traverse(mesh)
+    arrays = {"vertex_positions": np.asarray(vertices, dtype=np.float32)}
+    if faces is not None:
+        arrays["faces"] = np.asarray(faces, dtype=np.uint32)
+    if normals is not None:
+        arrays["vertex_normals"] = np.asarray(normals, dtype=np.float32)
+    for key, arr in arrays.items():
+        kind = type(params[key])
+        params[key] = kind(np.ascontiguousarray(arr).ravel())
+    params.update()

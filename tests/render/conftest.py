@@ -1,0 +1,22 @@
+import pytest
+import trimesh
+
+from fxgen.face.model import Face, Part
+
+
+@pytest.fixture(scope="session")
+def variant():
+    """The variant `auto` picks here, set once for the render tests."""
+    from render.variants import use_variant
+
+    return use_variant("auto").variant
+
+
+@pytest.fixture(scope="session")
+def egg_face():
+    """A small stand-in face: an egg-shaped skin and one cornea-like part."""
+    skin = trimesh.creation.icosphere(subdivisions=4, radius=90.0)
+    skin = trimesh.Trimesh(skin.vertices * [0.8, 1.2, 1.0], skin.faces, process=False)
+    bead = trimesh.creation.icosphere(subdivisions=2, radius=8.0)
+    bead.apply_translation([30.0, 20.0, 88.0])
+    return Face(skin, {"nose_tip": [0.0, 0.0, 90.0]}, {"eye_l.cornea": Part(bead, "cornea")})

@@ -1,0 +1,78 @@
+"""Presets: every shipped one loads and builds a scene dict; bad ones name file and key."""
+
+import pytest
+
+from fxgen.errors import InputError
+from render import presets, scene
+
+
+@pytest.mark.parametrize("kind", sorted(presets.KINDS))
+def test01_every_shipped_preset_validates(kind):
+    names = presets.preset_names(kind)
+    assert names
+    for name in names:
+        assert isinstance(presets.load_preset(kind, name), presets.KINDS[kind])
+
+
+def test02_unknown_preset_lists_valid():
+    with pytest.raises(InputError, match="unknown cameras preset 'side'.*frontal.*three_quarter"):
+        presets.load_preset("cameras", "side")
+
+
+def test03_typo_key_names_file_and_key(tmp_path):
+    bad = tmp_path / "cam.toml"
+    bad.write_text("origin=[0,0,700]\ntarget=[0,0,0]\nfov_dg=20\n")
+    with pytest.raises(InputError) as err:
+        presets.load_model(bad, presets.CameraPreset)
+    text = str(err.value)
+    assert str(bad) in text and "fov_dg" in text and "unknown key" in text and "fov_deg" in text
+
+
+def test04_non_positive_resolution_and_spp_are_rejected(tmp_path):
+    for body, key in (("resolution=[0, 64]", "resolution"), ("spp=0", "spp")):
+        f = tmp_path / "r.toml"
+        f.write_text(body + "\n")
+        with pytest.raises(InputError, match=key):
+            presets.load_model(f, presets.RenderSettings)
+
+
+def test05_broken_toml_names_file(tmp_path):
+    f = tmp_path / "x.toml"
+    f.write_text("resolution = [64,\n")
+    with pytest.raises(InputError, match="x.toml: not readable TOML"):
+        presets.load_model(f, presets.RenderSettings)
+
+
+def test06_scene_dicts_for_each_preset(variant):
+    settings = presets.load_preset("render", "preview")
+    rig = presets.load_preset("lights", "studio")
+    for name in presets.preset_names("cameras"):
+        cam = presets.load_preset("cameras", name)
+        d = scene.scene_dict(cam, rig, settings, {})
+        assert d["sensor"]["fov"] == cam.fov_deg
+        assert d["sensor"]["film"]["width"] == settings.resolution[0]
+        assert d["sensor"]["sampler"]["sample_count"] == settings.spp
+        assert {f"light_{l.name}" for l in rig.lights} <= set(d)
+        assert d["integrator"] == {"type": "path", "max_depth": settings.max_depth, "hide_emitters": True}
+        # The camera looks from its origin toward the target.
+        m = d["sensor"]["to_world"].matrix
+        assert [float(m[i][3]) for i in range(3)] == pytest.approx(list(cam.origin))
+
+
+def test07_rectangle_lights_face_their_target(variant):
+    import numpy as np
+
+    rig = presets.load_preset("lights", "studio")
+    lights = scene.light_dicts(rig)
+    for light in rig.lights:
+        m = np.array(lights[f"light_{light.name}"]["to_world"].matrix)
+        normal = m[:3, 2] / np.linalg.norm(m[:3, 2])
+        to_target = np.subtract(light.target, light.position)
+        assert normal @ to_target / np.linalg.norm(to_target) == pytest.approx(1.0)
+        assert np.linalg.norm(m[:3, 0]) == pytest.approx(light.size_mm[0] / 2)
+
+
+def test08_missing_envmap_is_an_error(tmp_path, variant):
+    rig = presets.LightRig(environment=presets.Environment(kind="envmap", filename=str(tmp_path / "no.exr")))
+    with pytest.raises(InputError, match="no.exr does not exist"):
+        scene.light_dicts(rig)

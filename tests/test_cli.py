@@ -1,0 +1,82 @@
+"""The command line: --version everywhere, exit code 2 and nothing written on bad input."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from fxgen import __version__
+from fxgen.cli import build_parser, main
+
+SUBCOMMANDS = ["info", "face", "preview"]
+
+
+def test01_every_subcommand_has_help_and_version(capsys):
+    for cmd in [[]] + [[c] for c in SUBCOMMANDS]:
+        with pytest.raises(SystemExit) as done:
+            main(cmd + ["--version"])
+        assert done.value.code == 0
+        assert capsys.readouterr().out.strip() == f"fxgen {__version__}"
+        with pytest.raises(SystemExit) as done:
+            main(cmd + ["--help"])
+        assert done.value.code == 0
+        assert "usage: fxgen" in capsys.readouterr().out
+
+
+def test02_parser_knows_the_subcommands():
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert set(SUBCOMMANDS) <= set(sub.choices)
+
+
+def test03_importing_fxgen_never_imports_mitsuba():
+    code = (
+        "import sys, fxgen, fxgen.cli, fxgen.face, fxgen.meshio, fxgen.patterns;"
+        "from fxgen.face import procedural, loading, regions;"
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in ('mitsuba', 'drjit', 'render'))))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", "import json;" + code], capture_output=True, text=True, check=True
+    )
+    assert json.loads(out.stdout) == []
+
+
+def test04_unsupported_output_format_exit_2_nothing_written(tmp_path, capsys):
+    out = tmp_path / "head.stl"
+    assert main(["face", "--out", str(out)]) == 2
+    assert "unsupported mesh format '.stl'" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test05_shape_parameter_out_of_range_exit_2(tmp_path, capsys):
+    out = tmp_path / "head.ply"
+    assert main(["face", "--param", "nose_length=1e6", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "nose_length" in err
+    assert not out.exists()
+
+
+def test06_unknown_shape_parameter_exit_2(tmp_path, capsys):
+    assert main(["face", "--param", "nose_lenght=1", "--out", str(tmp_path / "h.ply")]) == 2
+    err = capsys.readouterr().err
+    assert "nose_lenght" in err and "nose_length" in err
+
+
+def test07_missing_user_mesh_exit_2(tmp_path, capsys):
+    missing = tmp_path / "nobody.obj"
+    assert main(["preview", "--face", str(missing), "--out", str(tmp_path / "out")]) == 2
+    assert "nobody.obj" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test08_bad_number_is_an_argparse_error_exit_2(capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["preview", "--spp", "0", "--out", "x"])
+    assert done.value.code == 2
+    assert "positive integer" in capsys.readouterr().err
+
+
+def test09_info_names_the_auto_variant(capsys):
+    assert main(["info"]) == 0
+    out = capsys.readouterr().out
+    assert "auto variant" in out and "LLVM" in out
