@@ -9,29 +9,14 @@ is the format :func:`fxgen.face.load_face` reads, so an exported head loads back
 from __future__ import annotations
 
 import json
-import os
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
 
 import trimesh
 
 from fxgen.errors import InputError
+from fxgen.fileio import atomic_path
 
 MESH_FORMATS: tuple[str, ...] = (".ply", ".obj", ".glb")
-
-
-@contextmanager
-def _atomic(path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def landmarks_path(path: Path) -> Path:
@@ -61,10 +46,10 @@ def write_face(face, path: Path) -> list[Path]:
         data = sc.export(file_type=ext[1:])
     if isinstance(data, str):
         data = data.encode()
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         tmp.write_bytes(data)
     lm_path = landmarks_path(path)
     payload = {"units": "mm", "points": {k: [float(x) for x in v] for k, v in face.landmarks.items()}}
-    with _atomic(lm_path) as tmp:
+    with atomic_path(lm_path) as tmp:
         tmp.write_text(json.dumps(payload, indent=2) + "\n")
     return [path, lm_path]

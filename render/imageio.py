@@ -9,28 +9,12 @@ encode with the sRGB transfer function (IEC 61966-2-1), quantise with rounding.
 
 from __future__ import annotations
 
-import os
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
-
-@contextmanager
-def atomic_path(path: Path):
-    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+from fxgen.fileio import atomic_path
 
 
 def encode_srgb(linear: np.ndarray, *, exposure_ev: float = 0.0, bits: int = 8) -> np.ndarray:

@@ -66,7 +66,7 @@ def render_preview(
             "render": cfg.model_dump(),
             "face": {"source": face.source, "skin_tone": face.skin_tone, **dict(face.params)},
         }
-        sc = mi.load_dict(scene.scene_dict(cam, rig, cfg, shapes))
+        sc = scene.load_scene(scene.scene_dict(cam, rig, cfg, shapes))
         start = time.perf_counter()
         img = np.array(mi.render(sc, spp=cfg.spp, seed=cfg.seed))
         seconds = time.perf_counter() - start

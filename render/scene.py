@@ -112,3 +112,16 @@ def scene_dict(
     scene.update(light_dicts(rig))
     scene.update(shapes)
     return scene
+
+
+def load_scene(scene: dict):
+    """``mi.load_dict`` with the order of emitters and shapes as declared, every time.
+
+    With its default ``optimize=True`` (merging identical objects), Mitsuba 3.9.1 puts the
+    emitters in an order that changes from one load to the next; emitter sampling then maps the
+    same random numbers to other lights, and the same spec and seed give different noise.
+    ``optimize=False`` keeps the declared order, so equal specs render to equal pixels.
+    """
+    import mitsuba as mi
+
+    return mi.load_dict(scene, optimize=False)

@@ -76,3 +76,15 @@ def test08_missing_envmap_is_an_error(tmp_path, variant):
     rig = presets.LightRig(environment=presets.Environment(kind="envmap", filename=str(tmp_path / "no.exr")))
     with pytest.raises(InputError, match="no.exr does not exist"):
         scene.light_dicts(rig)
+
+
+def test09_emitters_load_in_declared_order_every_time(variant, egg_face):
+    """Emitter order decides which light a random number picks: it must never vary."""
+    settings = presets.RenderSettings(resolution=(8, 8), spp=1)
+    rig = presets.load_preset("lights", "studio")
+    cam = presets.load_preset("cameras", "frontal")
+    expected = [tuple(l.position) for l in rig.lights]
+    for _ in range(20):
+        sc = scene.load_scene(scene.scene_dict(cam, rig, settings, scene.face_shapes(egg_face)))
+        centres = [e.get_shape().bbox().center() for e in sc.emitters() if e.get_shape() is not None]
+        assert [tuple(round(float(c[i]), 3) for i in range(3)) for c in centres] == expected
