@@ -354,3 +354,18 @@ def test_closest_points_follow_a_moved_mesh():
     assert closest_points_on_surface(mesh, q)[1][0] == pytest.approx(200.0 - 85.0, abs=1e-9)
     mesh.vertices = mesh.vertices * 2.0  # the cached search index must not be reused
     assert closest_points_on_surface(mesh, q)[1][0] == pytest.approx(200.0 - 170.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("fmt", ["obj", "glb"])
+def test_object_named_skin_is_read_alone(tmp_path, fmt):
+    # the layout fxgen.meshio writes: skin plus parts as further named objects
+    head = head_mm()
+    eye = trimesh.creation.icosphere(subdivisions=1, radius=12.0)
+    scene = trimesh.Scene()
+    scene.add_geometry(head, node_name="skin", geom_name="skin")
+    scene.add_geometry(eye, node_name="eye_l.sclera", geom_name="eye_l.sclera")
+    path = tmp_path / f"exported.{fmt}"
+    scene.export(str(path))
+    face = load_face(path)
+    np.testing.assert_allclose(face.skin.vertices, head.vertices, atol=1e-4)
+    np.testing.assert_array_equal(face.skin.faces, head.faces)
