@@ -57,6 +57,30 @@ def skin_bsdf(tone: float, *, roughness: float = 0.45) -> dict:
     }
 
 
+#: How wet skin differs from dry: albedo scale (a water film darkens skin by trapping light
+#: through internal reflection) and the roughness of the glossy film.
+WET_ALBEDO_SCALE = 0.75
+WET_ROUGHNESS = 0.12
+
+
+def wet_skin_bsdf(tone: float, *, wetness_attribute: str = "vertex_wetness",
+                  roughness: float = 0.45) -> dict:
+    """Skin that is darker and glossier where the per-vertex wetness attribute says so.
+
+    A ``blendbsdf`` between dry skin (weight 0) and wet skin (weight 1), weighted by the mesh
+    attribute ``wetness_attribute`` (in [0, 1]).
+    """
+    wet = skin_bsdf(tone, roughness=WET_ROUGHNESS)
+    wet["base_color"] = rgb(skin_albedo(tone) * WET_ALBEDO_SCALE)
+    wet["specular"] = _principled_specular(WATER_IOR)
+    return {
+        "type": "blendbsdf",
+        "weight": {"type": "mesh_attribute", "name": wetness_attribute},
+        "bsdf_0": skin_bsdf(tone, roughness=roughness),
+        "bsdf_1": wet,
+    }
+
+
 def part_bsdf(material: str, *, iris_color=(0.16, 0.085, 0.035)) -> dict:
     """BSDF dict for a face part's material (see :data:`fxgen.face.PART_MATERIALS`)."""
     if material == "sclera":

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None):
+def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attributes=None):
     """A ``mi.Mesh`` with ``bsdf`` attached.
 
     Parameters
@@ -23,6 +23,9 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None):
         A BSDF in the ``mi.load_dict`` convention.
     normals : (n, 3) float, optional
         Vertex normals; without them the mesh is shaded flat.
+    attributes : dict[str, (n,) float], optional
+        Per-vertex scalar attributes, e.g. ``{"vertex_wetness": w}``, that textures of type
+        ``mesh_attribute`` read by name (names must start with ``vertex_``).
     """
     import mitsuba as mi
 
@@ -33,8 +36,21 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None):
     mesh = mi.Mesh(
         name, len(vertices), len(faces), props, has_vertex_normals=normals is not None
     )
+    for key, values in (attributes or {}).items():
+        if not key.startswith("vertex_"):
+            raise ValueError(f"attribute {key!r}: per-vertex attribute names start with 'vertex_'")
+        values = np.ascontiguousarray(values, dtype=np.float32).ravel()
+        if values.shape != (len(vertices),):
+            raise ValueError(f"attribute {key!r}: expected {len(vertices)} values, got {values.shape}")
+        mesh.add_attribute(key, 1, values.tolist() if _scalar() else mi.Float(values))
     set_geometry(mesh, vertices, faces, normals)
     return mesh
+
+
+def _scalar() -> bool:
+    import mitsuba as mi
+
+    return mi.variant().startswith("scalar")
 
 
 def set_geometry(mesh, vertices, faces=None, normals=None) -> None:

@@ -80,17 +80,32 @@ def _up_for(position, target) -> tuple[float, float, float]:
     return (0.0, 0.0, 1.0) if abs(d[1]) > 0.99 * np.linalg.norm(d) else (0.0, 1.0, 0.0)
 
 
-def face_shapes(face) -> dict:
-    """Mitsuba meshes for a face's skin and parts, keyed ``skin`` and ``part_<name>`` (dots become underscores: Mitsuba reserves them)."""
+def face_shapes(face, *, tears=(), wetness=None) -> dict:
+    """Mitsuba meshes for a face's skin, parts and tears.
+
+    Keys are ``skin``, ``part_<name>`` and ``tear_<name>`` (dots become underscores: Mitsuba
+    reserves them). ``tears`` is a sequence of ``(name, trimesh.Trimesh)`` closed water shells;
+    ``wetness`` an optional (n_skin,) array in [0, 1] that darkens and glosses the skin.
+    """
     from render.mesh_adapter import to_mitsuba
 
     skin = face.skin
+    if wetness is None:
+        skin_bsdf, attributes = materials.skin_bsdf(face.skin_tone), None
+    else:
+        skin_bsdf = materials.wet_skin_bsdf(face.skin_tone)
+        attributes = {"vertex_wetness": np.clip(wetness, 0.0, 1.0)}
     shapes = {
         "skin": to_mitsuba(
-            "skin", skin.vertices, skin.faces, materials.skin_bsdf(face.skin_tone),
-            normals=skin.vertex_normals,
+            "skin", skin.vertices, skin.faces, skin_bsdf,
+            normals=skin.vertex_normals, attributes=attributes,
         )
     }
+    for name, mesh in tears:
+        shapes["tear_" + name.replace(".", "_")] = to_mitsuba(
+            f"tear_{name}", mesh.vertices, mesh.faces, materials.water_bsdf(),
+            normals=mesh.vertex_normals,
+        )
     for name, part in face.parts.items():
         mesh = part.mesh
         shapes["part_" + name.replace(".", "_")] = to_mitsuba(
