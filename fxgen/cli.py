@@ -151,6 +151,12 @@ def cmd_preview(args) -> int:
     return 0
 
 
+def cmd_mesh(args) -> int:
+    from fxgen.animation import run_mesh
+
+    return run_mesh(args, _face_from_args(args))
+
+
 def build_parser() -> argparse.ArgumentParser:
     version = f"fxgen {__version__}"
     parser = argparse.ArgumentParser(
@@ -183,6 +189,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=_resolution, default=None, help="N or WxH pixels")
     p.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel")
     p.add_argument("--variant", default=None, help="Mitsuba variant or auto")
+
+    from fxgen.animation import add_mesh_arguments  # numpy and trimesh only, never mitsuba
+
+    p = add("mesh", cmd_mesh, "write an animated face: PLY frames, animation.glb and manifest.json")
+    _add_face_source(p)
+    add_mesh_arguments(p)
     return parser
 
 

@@ -1,0 +1,603 @@
+"""Animated export of a face deformed by pattern layers: PLY frames, an animated GLB, a manifest.
+
+:func:`write_animation` writes, into one folder:
+
+* ``frame_0000.ply``, ``frame_0001.ply``, ... : the skin at each time (binary little-endian
+  PLY, float64 vertices, the input skin's vertex order and faces, no parts);
+* ``animation.glb``: one glTF 2.0 binary that Blender and glTF viewers open and play.  Structure:
+  a root node ``face`` (scale 0.001: the data are millimetres, glTF's unit is the metre) whose
+  children are the skin node and one static node per face part (eyes).  The skin mesh has
+  POSITION / NORMAL (the rest pose, float32) and uint32 indices, and **one morph target per
+  frame**: target ``k`` holds frame ``k``'s displacement from the rest pose (POSITION) and the
+  change of its normals (NORMAL), as *sparse* accessors over the vertices that ever move (resp.
+  whose normal changes), all targets sharing one index buffer view.  One animation, ``play``,
+  has one channel on the skin node's ``weights`` with LINEAR interpolation: its keyframe ``k``
+  at ``times[k]`` (shifted so the first key is at 0 when ``times[0] < 0``; glTF needs
+  non-negative key times) has weight 1 on target ``k`` and 0 elsewhere, so playback shows frame
+  ``k`` at its time and blends linearly between neighbouring frames.  Target names are in
+  ``mesh.extras.targetNames`` (Blender names its shape keys after them);
+* ``manifest.json``: the times, each layer's paper ``t`` and envelope per frame, and the files.
+
+Every file is written atomically (temporary name, then rename).  :func:`parse_times` reads a
+times spec; :func:`add_mesh_arguments` / :func:`run_mesh` are the ``fxgen mesh`` command.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import re
+import struct
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fxgen.errors import InputError
+from fxgen.face.model import Face
+from fxgen.layers import Deformer, Layer, prepare, vertex_normals
+
+__all__ = [
+    "MAX_FRAMES",
+    "GRID_TOLERANCE",
+    "parse_times",
+    "write_animation",
+    "AnimationFiles",
+    "read_glb",
+    "read_accessor",
+    "add_mesh_arguments",
+    "run_mesh",
+]
+
+log = logging.getLogger(__name__)
+
+#: Most frames one animation may have (the weights animation holds frames^2 floats).
+MAX_FRAMES: int = 2000
+
+#: ``stop`` of ``start:stop:step`` is included when it lies this close (in steps) to the grid.
+GRID_TOLERANCE: float = 1e-9
+
+_GLB_MAGIC = 0x46546C67  # "glTF"
+_CHUNK_JSON = 0x4E4F534A
+_CHUNK_BIN = 0x004E4942
+_FLOAT, _UINT = 5126, 5125
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+
+#: Base colours (linear RGBA) of the materials in the GLB.
+_MATERIAL_COLOURS = {
+    "skin": (0.80, 0.60, 0.50, 1.0),
+    "sclera": (0.95, 0.95, 0.93, 1.0),
+    "iris": (0.30, 0.18, 0.08, 1.0),
+    "pupil": (0.02, 0.02, 0.02, 1.0),
+    "cornea": (1.0, 1.0, 1.0, 0.08),
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Times
+# --------------------------------------------------------------------------------------------
+
+
+def _number(text: str, spec: str, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"times {spec!r}: {what} {text.strip()!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"times {spec!r}: {what} must be finite, got {text.strip()!r}")
+    return v
+
+
+def _check_times(arr: np.ndarray, spec) -> np.ndarray:
+    if arr.ndim != 1 or arr.size == 0:
+        raise InputError(f"times {spec!r}: expected at least one time (a 1-D list of seconds)")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"times {spec!r}: every time must be finite")
+    if arr.size > MAX_FRAMES:
+        raise InputError(f"times {spec!r}: {arr.size} frames, more than MAX_FRAMES={MAX_FRAMES}")
+    if arr.size > 1 and not np.all(np.diff(arr) > 0):
+        k = int(np.flatnonzero(np.diff(arr) <= 0)[0])
+        raise InputError(
+            f"times {spec!r}: times must increase strictly (time {k + 1} = {arr[k + 1]!r} "
+            f"follows {arr[k]!r})"
+        )
+    return arr
+
+
+def parse_times(spec) -> np.ndarray:
+    """Animation times (s) from a spec.
+
+    Parameters
+    ----------
+    spec : str, float or sequence of float
+        ``"start:stop:step"`` (``step > 0``, ``stop >= start``; ``stop`` included when it lies on
+        the grid within :data:`GRID_TOLERANCE` steps), a single number ``"1.5"``, or a comma
+        list ``"0,0.5,1"`` (strictly increasing).  Numbers and sequences are taken as they are.
+
+    Returns
+    -------
+    (k,) float64
+        Strictly increasing, finite, at most :data:`MAX_FRAMES`.
+
+    Raises
+    ------
+    InputError
+        A malformed spec, with what is wrong.
+
+    Examples
+    --------
+    >>> parse_times("0:1:0.25").tolist()
+    [0.0, 0.25, 0.5, 0.75, 1.0]
+    """
+    if isinstance(spec, (bool, np.bool_)):
+        raise InputError(f"times {spec!r}: expected a number, a list or 'start:stop:step'")
+    if isinstance(spec, (int, float, np.integer, np.floating)):
+        return _check_times(np.array([float(spec)]), spec)
+    if not isinstance(spec, str):
+        try:
+            arr = np.asarray(spec, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"times {spec!r}: expected numbers") from None
+        return _check_times(arr.reshape(-1) if arr.ndim == 0 else arr, spec)
+    text = spec.strip()
+    if not text:
+        raise InputError("times '': empty; expected 'start:stop:step', a number or a comma list")
+    if ":" in text:
+        parts = text.split(":")
+        if len(parts) != 3:
+            raise InputError(f"times {spec!r}: expected start:stop:step (3 numbers), got {len(parts)}")
+        start, stop, step = (_number(p, spec, w) for p, w in zip(parts, ("start", "stop", "step")))
+        if not step > 0:
+            raise InputError(f"times {spec!r}: step must be > 0, got {step!r}")
+        if stop < start:
+            raise InputError(f"times {spec!r}: stop {stop!r} is before start {start!r}")
+        k = (stop - start) / step
+        if k + 1 > MAX_FRAMES:
+            raise InputError(
+                f"times {spec!r}: {int(k) + 1} frames, more than MAX_FRAMES={MAX_FRAMES}"
+            )
+        n = int(math.floor(k + GRID_TOLERANCE)) + 1
+        arr = start + step * np.arange(n, dtype=np.float64)
+        if abs(k - round(k)) <= GRID_TOLERANCE:
+            arr[-1] = stop
+        return _check_times(arr, spec)
+    items = [s for s in re.split(r"\s*,\s*", text)]
+    if any(not s for s in items):
+        raise InputError(f"times {spec!r}: empty item in the comma list")
+    return _check_times(np.array([_number(s, spec, "time") for s in items]), spec)
+
+
+# --------------------------------------------------------------------------------------------
+# Atomic files
+# --------------------------------------------------------------------------------------------
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+# --------------------------------------------------------------------------------------------
+# GLB
+# --------------------------------------------------------------------------------------------
+
+
+class _GltfBuilder:
+    """Collects buffer views and accessors into one binary buffer."""
+
+    def __init__(self) -> None:
+        self.chunks: list[bytes] = []
+        self.length = 0
+        self.buffer_views: list[dict] = []
+        self.accessors: list[dict] = []
+
+    def view(self, data: np.ndarray, target: int | None = None) -> int:
+        raw = np.ascontiguousarray(data).tobytes()
+        pad = (-self.length) % 4
+        if pad:
+            self.chunks.append(b"\x00" * pad)
+            self.length += pad
+        bv = {"buffer": 0, "byteOffset": self.length, "byteLength": len(raw)}
+        if target is not None:
+            bv["target"] = target
+        self.chunks.append(raw)
+        self.length += len(raw)
+        self.buffer_views.append(bv)
+        return len(self.buffer_views) - 1
+
+    def accessor(self, data: np.ndarray, kind: str, *, target=None, minmax=False) -> int:
+        comp = _FLOAT if data.dtype == np.float32 else _UINT
+        acc = {"bufferView": self.view(data, target), "componentType": comp,
+               "count": int(len(data)), "type": kind}
+        if minmax:
+            flat = data.reshape(len(data), -1)
+            acc["min"] = [float(v) for v in flat.min(axis=0)]
+            acc["max"] = [float(v) for v in flat.max(axis=0)]
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+    def sparse_vec3(self, count: int, index_view: int, values: np.ndarray) -> int:
+        """A VEC3 float accessor of ``count`` zeros with ``values`` at the shared indices."""
+        values = np.ascontiguousarray(values, dtype=np.float32)
+        lo = values.min(axis=0) if len(values) else np.zeros(3, np.float32)
+        hi = values.max(axis=0) if len(values) else np.zeros(3, np.float32)
+        if len(values) < count:  # the implicit zeros count too
+            lo, hi = np.minimum(lo, 0), np.maximum(hi, 0)
+        acc = {
+            "componentType": _FLOAT, "count": int(count), "type": "VEC3",
+            "min": [float(v) for v in lo], "max": [float(v) for v in hi],
+            "sparse": {
+                "count": int(len(values)),
+                "indices": {"bufferView": index_view, "componentType": _UINT},
+                "values": {"bufferView": self.view(values)},
+            },
+        }
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+    def binary(self) -> bytes:
+        data = b"".join(self.chunks)
+        return data + b"\x00" * ((-len(data)) % 4)
+
+
+def _glb_bytes(doc: dict, binary: bytes) -> bytes:
+    js = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+    js += b" " * ((-len(js)) % 4)
+    binary += b"\x00" * ((-len(binary)) % 4)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    return b"".join([
+        struct.pack("<III", _GLB_MAGIC, 2, total),
+        struct.pack("<II", len(js), _CHUNK_JSON), js,
+        struct.pack("<II", len(binary), _CHUNK_BIN), binary,
+    ])
+
+
+def read_glb(path) -> tuple[dict, bytes]:
+    """Parse a GLB file into its JSON document and binary chunk (checking the container).
+
+    Raises
+    ------
+    InputError
+        Bad magic, version, lengths or chunk types.
+    """
+    data = Path(path).read_bytes()
+    if len(data) < 20:
+        raise InputError(f"{path}: too short for a GLB ({len(data)} bytes)")
+    magic, version, total = struct.unpack_from("<III", data, 0)
+    if magic != _GLB_MAGIC or version != 2 or total != len(data):
+        raise InputError(f"{path}: not a glTF 2 binary (magic {magic:#x}, version {version}, "
+                         f"length {total} vs {len(data)} bytes)")
+    jlen, jtype = struct.unpack_from("<II", data, 12)
+    if jtype != _CHUNK_JSON or jlen % 4 or 20 + jlen > len(data):
+        raise InputError(f"{path}: bad JSON chunk (type {jtype:#x}, length {jlen})")
+    doc = json.loads(data[20:20 + jlen].decode("utf-8"))
+    binary = b""
+    off = 20 + jlen
+    if off < len(data):
+        blen, btype = struct.unpack_from("<II", data, off)
+        if btype != _CHUNK_BIN or blen % 4 or off + 8 + blen != len(data):
+            raise InputError(f"{path}: bad BIN chunk (type {btype:#x}, length {blen})")
+        binary = data[off + 8: off + 8 + blen]
+    return doc, binary
+
+
+_NCOMP = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
+_DTYPES = {_FLOAT: np.float32, _UINT: np.uint32, 5123: np.uint16, 5121: np.uint8}
+
+
+def read_accessor(doc: dict, binary: bytes, index: int) -> np.ndarray:
+    """The data of accessor ``index`` (dense, sparse substitution applied), shape (count, ncomp)."""
+    acc = doc["accessors"][index]
+    nc = _NCOMP[acc["type"]]
+    dtype = _DTYPES[acc["componentType"]]
+
+    def view(bv_index, count, dt, ncomp):
+        bv = doc["bufferViews"][bv_index]
+        start = bv.get("byteOffset", 0) + 0
+        arr = np.frombuffer(binary, dtype=dt, count=count * ncomp, offset=start)
+        if arr.nbytes > bv["byteLength"]:
+            raise InputError(f"accessor {index} reads past its buffer view")
+        return arr.reshape(count, ncomp)
+
+    if "bufferView" in acc:
+        out = view(acc["bufferView"], acc["count"], dtype, nc).copy()
+    else:
+        out = np.zeros((acc["count"], nc), dtype=dtype)
+    sp = acc.get("sparse")
+    if sp:
+        idx = view(sp["indices"]["bufferView"], sp["count"],
+                   _DTYPES[sp["indices"]["componentType"]], 1).ravel()
+        out[idx] = view(sp["values"]["bufferView"], sp["count"], dtype, nc)
+    return out
+
+
+def _build_glb(face: Face, deformer: Deformer, times: np.ndarray, frames_pos, frames_nrm,
+               nrm_ids: np.ndarray, target_names: list[str]) -> bytes:
+    skin = face.skin
+    rest = np.asarray(skin.vertices, dtype=np.float64)
+    n = len(rest)
+    b = _GltfBuilder()
+    rest_n = vertex_normals(rest, skin.faces).astype(np.float32)
+    pos = b.accessor(rest.astype(np.float32), "VEC3", target=_ARRAY_BUFFER, minmax=True)
+    nrm = b.accessor(rest_n, "VEC3", target=_ARRAY_BUFFER)
+    ind = b.accessor(np.asarray(skin.faces, dtype=np.uint32).reshape(-1), "SCALAR",
+                     target=_ELEMENT_ARRAY_BUFFER)
+    ids = deformer.vertex_ids
+    if len(ids) == 0:  # a sparse accessor needs at least one index
+        ids = np.zeros(1, dtype=np.int64)
+    pos_iv = b.view(ids.astype(np.uint32))
+    nrm_ids = nrm_ids if len(nrm_ids) else np.zeros(1, dtype=np.int64)
+    nrm_iv = pos_iv if np.array_equal(nrm_ids, ids) else b.view(nrm_ids.astype(np.uint32))
+    targets = []
+    for dpos, dnrm in zip(frames_pos, frames_nrm):
+        targets.append({"POSITION": b.sparse_vec3(n, pos_iv, dpos),
+                        "NORMAL": b.sparse_vec3(n, nrm_iv, dnrm)})
+    k = len(times)
+    key_times = (times - min(0.0, float(times[0]))).astype(np.float32)
+    t_acc = b.accessor(key_times, "SCALAR", minmax=True)
+    w_acc = b.accessor(np.eye(k, dtype=np.float32).reshape(-1), "SCALAR")
+
+    materials = [{"name": "skin", "pbrMetallicRoughness": {
+        "baseColorFactor": list(_MATERIAL_COLOURS["skin"]), "metallicFactor": 0.0,
+        "roughnessFactor": 0.6}}]
+    meshes = [{"name": "skin", "primitives": [{
+        "attributes": {"POSITION": pos, "NORMAL": nrm}, "indices": ind, "mode": 4,
+        "material": 0, "targets": targets}],
+        "weights": [0.0] * k, "extras": {"targetNames": target_names}}]
+    nodes = [{"name": "face", "scale": [0.001, 0.001, 0.001], "children": []},
+             {"name": "skin", "mesh": 0}]
+    nodes[0]["children"].append(1)
+    mat_index = {}
+    for name, part in face.parts.items():
+        m = part.mesh
+        pv = np.asarray(m.vertices, dtype=np.float64)
+        p_pos = b.accessor(pv.astype(np.float32), "VEC3", target=_ARRAY_BUFFER, minmax=True)
+        p_nrm = b.accessor(vertex_normals(pv, m.faces).astype(np.float32), "VEC3",
+                           target=_ARRAY_BUFFER)
+        p_ind = b.accessor(np.asarray(m.faces, dtype=np.uint32).reshape(-1), "SCALAR",
+                           target=_ELEMENT_ARRAY_BUFFER)
+        if part.material not in mat_index:
+            rgba = _MATERIAL_COLOURS.get(part.material, (0.8, 0.8, 0.8, 1.0))
+            mat = {"name": part.material, "pbrMetallicRoughness": {
+                "baseColorFactor": list(rgba), "metallicFactor": 0.0, "roughnessFactor": 0.2}}
+            if rgba[3] < 1.0:
+                mat["alphaMode"] = "BLEND"
+            materials.append(mat)
+            mat_index[part.material] = len(materials) - 1
+        meshes.append({"name": name, "primitives": [{
+            "attributes": {"POSITION": p_pos, "NORMAL": p_nrm}, "indices": p_ind, "mode": 4,
+            "material": mat_index[part.material]}]})
+        nodes.append({"name": name, "mesh": len(meshes) - 1})
+        nodes[0]["children"].append(len(nodes) - 1)
+    binary = b.binary()
+    doc = {
+        "asset": {"version": "2.0", "generator": "fxgen.animation"},
+        "scene": 0,
+        "scenes": [{"name": "fxgen", "nodes": [0]}],
+        "nodes": nodes,
+        "meshes": meshes,
+        "materials": materials,
+        "animations": [{"name": "play",
+                        "samplers": [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"}],
+                        "channels": [{"sampler": 0, "target": {"node": 1, "path": "weights"}}]}],
+        "accessors": b.accessors,
+        "bufferViews": b.buffer_views,
+        "buffers": [{"byteLength": len(binary)}],
+    }
+    return _glb_bytes(doc, binary)
+
+
+# --------------------------------------------------------------------------------------------
+# write_animation
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AnimationFiles:
+    """What :func:`write_animation` wrote.
+
+    Attributes
+    ----------
+    frames : tuple of Path
+        The PLY frames (empty when ``ply=False``).
+    glb : Path or None
+    manifest : Path
+    times : (k,) float64
+    """
+
+    frames: tuple[Path, ...]
+    glb: Path | None
+    manifest: Path
+    times: np.ndarray
+
+
+def _ply_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    """Binary little-endian PLY: float64 vertices (exact), int32 triangle lists, in order."""
+    v = np.ascontiguousarray(vertices, dtype="<f8")
+    f = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    f["n"] = 3
+    f["i"] = faces
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment fxgen.animation frame (mm)\n"
+        f"element vertex {len(v)}\nproperty double x\nproperty double y\nproperty double z\n"
+        f"element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    return header.encode("ascii") + v.tobytes() + f.tobytes()
+
+
+def _one_ring(faces: np.ndarray, ids: np.ndarray, n: int) -> np.ndarray:
+    """Sorted ids of ``ids`` and every vertex sharing a face with one of them."""
+    member = np.zeros(n, dtype=bool)
+    member[ids] = True
+    touching = member[faces].any(axis=1)
+    member[faces[touching].ravel()] = True
+    return np.flatnonzero(member)
+
+
+def write_animation(face: Face, deformer_or_layers, times, out_dir, *, ply: bool = True,
+                    glb: bool = True, info: dict | None = None) -> AnimationFiles:
+    """Write the animated face: PLY frames, ``animation.glb`` and ``manifest.json``.
+
+    Parameters
+    ----------
+    face : Face
+        The rest face (its skin is deformed; its parts are static).
+    deformer_or_layers : Deformer or sequence of Layer
+        A :class:`~fxgen.layers.Deformer` prepared for ``face``, or layers to prepare.
+    times : str, float or sequence of float
+        Animation times (s), see :func:`parse_times`.
+    out_dir : path
+        Output folder (created).
+    ply, glb : bool
+        Whether to write the PLY frames / the GLB.
+    info : dict, optional
+        Extra JSON-serialisable entries for the manifest (e.g. expression names).
+
+    Returns
+    -------
+    AnimationFiles
+
+    Raises
+    ------
+    InputError
+        A bad times spec, a deformer made for another face, or a layer error.
+    """
+    times = parse_times(times)
+    if isinstance(deformer_or_layers, Deformer):
+        deformer = deformer_or_layers
+        if deformer.face is not face and (
+            deformer.rest_vertices.shape != np.shape(face.skin.vertices)
+            or not np.array_equal(deformer.rest_vertices, face.skin.vertices)
+        ):
+            raise InputError("write_animation: the deformer was prepared for another face")
+    else:
+        layers = list(deformer_or_layers)
+        if not all(isinstance(la, Layer) for la in layers):
+            raise InputError("write_animation: expected a Deformer or a sequence of Layer")
+        deformer = prepare(face, layers)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    skin_faces = np.asarray(face.skin.faces, dtype=np.int64)
+    n = len(face.skin.vertices)
+    rest_n = vertex_normals(face.skin.vertices, skin_faces)
+    nrm_ids = _one_ring(skin_faces, deformer.vertex_ids, n)
+    digits = max(4, len(str(len(times) - 1)))
+    names = [f"frame_{k:0{digits}d}" for k in range(len(times))]
+    frame_paths: list[Path] = []
+    d_pos, d_nrm = [], []
+    buf = deformer.new_buffer()
+    for k, t in enumerate(times):
+        verts = deformer.deform(float(t), out=buf)
+        if ply:
+            path = out / f"{names[k]}.ply"
+            _write_atomic(path, _ply_bytes(verts, skin_faces))
+            frame_paths.append(path)
+        if glb:
+            rest_u = deformer.rest_vertices[deformer.vertex_ids]
+            d_pos.append((verts[deformer.vertex_ids].astype(np.float32)
+                          - rest_u.astype(np.float32)))
+            nn = vertex_normals(verts, skin_faces)
+            d_nrm.append((nn[nrm_ids] - rest_n[nrm_ids]).astype(np.float32))
+    glb_path = None
+    if glb:
+        glb_path = out / "animation.glb"
+        _write_atomic(glb_path, _build_glb(face, deformer, times, d_pos, d_nrm, nrm_ids, names))
+    manifest = {
+        "generator": "fxgen.animation",
+        "face": {"source": face.source, "skin_vertices": n, "skin_faces": len(skin_faces),
+                 "parts": sorted(face.parts)},
+        "times": [float(t) for t in times],
+        "deformed_vertices": int(len(deformer.vertex_ids)),
+        "layers": [
+            {
+                "name": pl.name,
+                "patterns": [t.pattern for t in pl.layer.terms],
+                "region_vertices": int(len(pl.region.vertex_ids)),
+                "valid_vertices": int(len(pl.vertex_ids)),
+                "amplitude_mm": pl.layer.amplitude_mm,
+                "paper_t": [float(pl.paper_t(t)) for t in times],
+                "envelope": [float(pl.layer.schedule.envelope(t)) for t in times],
+            }
+            for pl in deformer.layers
+        ],
+        "files": {
+            "frames": [p.name for p in frame_paths],
+            "glb": glb_path.name if glb_path else None,
+            "glb_layout": "root node 'face' (scale 0.001, mm to m) > skin node with one sparse "
+                          "morph target per frame + static part nodes; animation 'play': "
+                          "LINEAR weights, weight 1 on target k at times[k]",
+        },
+    }
+    if info:
+        manifest.update(info)
+    manifest_path = out / "manifest.json"
+    _write_atomic(manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
+    return AnimationFiles(tuple(frame_paths), glb_path, manifest_path, times)
+
+
+# --------------------------------------------------------------------------------------------
+# The `fxgen mesh` command
+# --------------------------------------------------------------------------------------------
+
+
+def add_mesh_arguments(parser) -> None:
+    """Add the ``fxgen mesh`` options (the face-source options are the caller's)."""
+    g = parser.add_argument_group("expression and animation")
+    g.add_argument("--expression", action="append", required=True, metavar="NAME_OR_FILE",
+                   help="expression preset name (scenes/expressions) or TOML file; repeatable, "
+                        "the layers of all combine")
+    g.add_argument("--times", default="0:2:0.04",
+                   help="animation times in s: start:stop:step, a number or a comma list "
+                        "(default 0:2:0.04)")
+    g.add_argument("--out", type=Path, required=True, help="output folder")
+    g.add_argument("--valid-fraction", type=float, default=None,
+                   help="override every layer's valid_fraction, in (0, 1]")
+    g.add_argument("--seed-layers", type=int, default=None,
+                   help="override every layer's valid-vertex seed (layer i gets seed + i)")
+    g.add_argument("--no-frames", action="store_true", help="write no PLY frames")
+    g.add_argument("--no-glb", action="store_true", help="write no animation.glb")
+
+
+def run_mesh(args, face: Face) -> int:
+    """Run ``fxgen mesh`` on ``face``: load the expressions, deform, write the files."""
+    import time as _time
+
+    from rich.console import Console
+
+    from fxgen.expressions import combine_layers, load_expression
+
+    start = _time.perf_counter()
+    times = parse_times(args.times)
+    exprs = [load_expression(e) for e in args.expression]
+    layers = list(combine_layers(exprs))
+    changes = {}
+    if args.valid_fraction is not None:
+        changes["valid_fraction"] = args.valid_fraction
+    if changes or args.seed_layers is not None:
+        layers = [
+            la.with_options(**changes, **({} if args.seed_layers is None
+                                          else {"seed": args.seed_layers + i}))
+            for i, la in enumerate(layers)
+        ]
+    deformer = prepare(face, layers)
+    files = write_animation(
+        face, deformer, times, args.out, ply=not args.no_frames, glb=not args.no_glb,
+        info={"expressions": [{"name": e.name, "source": str(e.source)} for e in exprs]},
+    )
+    con = Console(highlight=False)
+    con.print(
+        f"{len(times)} frames of {', '.join(e.name for e in exprs)} "
+        f"({len(layers)} layers, {len(deformer.vertex_ids)} of {len(face.skin.vertices)} skin "
+        f"vertices move) -> {args.out} ({_time.perf_counter() - start:.1f} s)"
+    )
+    return 0

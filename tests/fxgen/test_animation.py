@@ -1,0 +1,151 @@
+"""Tests of fxgen.animation: times specs, PLY frames, the animated GLB, the mesh command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from fxgen.animation import (
+    add_mesh_arguments, parse_times, read_accessor, read_glb, run_mesh, write_animation,
+)
+from fxgen.errors import InputError
+from fxgen.expressions import load_expression
+from fxgen.layers import prepare
+
+
+@pytest.mark.parametrize("spec,expected", [
+    ("0:1:0.25", [0.0, 0.25, 0.5, 0.75, 1.0]),
+    ("0:1:0.3", [0.0, 0.3, 0.6, 0.9]),
+    ("0.5", [0.5]),
+    (" 0, 0.5 ,1 ", [0.0, 0.5, 1.0]),
+    (1.25, [1.25]),
+    ([0.0, 0.1], [0.0, 0.1]),
+    ("-1:0:0.5", [-1.0, -0.5, 0.0]),
+])
+def test01_parse_times(spec, expected):
+    np.testing.assert_allclose(parse_times(spec), expected, rtol=0, atol=1e-12)
+
+
+def test02_parse_times_grid_end():
+    t = parse_times("0:2:0.04")
+    assert len(t) == 51 and t[-1] == 2.0 and t[0] == 0.0
+    assert len(parse_times("0:0.3:0.1")) == 4  # 0.3/0.1 = 2.9999999999999996 lands on the grid
+
+
+@pytest.mark.parametrize("spec,match", [
+    ("0:1", "3 numbers"), ("a:1:0.1", "start 'a'"), ("0:1:0", "step must be > 0"),
+    ("1:0:0.1", "before start"), ("1,0.5", "increase strictly"), ("", "empty"),
+    ("0:1e9:1e-3", "MAX_FRAMES"), ("nan", "finite"), ("0,,1", "empty item"), (True, "expected"),
+])
+def test03_parse_times_errors(spec, match):
+    with pytest.raises(InputError, match=match):
+        parse_times(spec)
+
+
+@pytest.fixture(scope="module")
+def eyed_face(face_factory):
+    return face_factory(subdivisions=6, with_eyes=True)
+
+
+@pytest.fixture(scope="module")
+def written(eyed_face, tmp_path_factory):
+    out = tmp_path_factory.mktemp("anim")
+    deformer = prepare(eyed_face, load_expression("smile").layers)
+    files = write_animation(eyed_face, deformer, "0:1:0.25", out)
+    return deformer, files, out
+
+
+def test04_ply_frames_keep_vertex_order(written, eyed_face):
+    deformer, files, out = written
+    assert [p.name for p in files.frames] == [f"frame_{k:04d}.ply" for k in range(5)]
+    for k, t in enumerate(files.times):
+        m = trimesh.load(files.frames[k], process=False)
+        assert np.array_equal(m.faces, eyed_face.skin.faces)
+        np.testing.assert_array_equal(m.vertices, deformer.deform(float(t)))
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
+
+
+def test05_glb_round_trip(written, eyed_face):
+    deformer, files, _ = written
+    doc, binary = read_glb(files.glb)
+    raw = files.glb.read_bytes()
+    assert raw[:4] == b"glTF" and int.from_bytes(raw[8:12], "little") == len(raw)
+    assert doc["asset"]["version"] == "2.0"
+    assert len(doc["buffers"]) == 1 and doc["buffers"][0]["byteLength"] == len(binary)
+    n = len(eyed_face.skin.vertices)
+    skin_node = next(nd for nd in doc["nodes"] if nd.get("name") == "skin")
+    prim = doc["meshes"][skin_node["mesh"]]["primitives"][0]
+    base = read_accessor(doc, binary, prim["attributes"]["POSITION"])
+    assert base.shape == (n, 3)
+    acc = doc["accessors"][prim["attributes"]["POSITION"]]
+    np.testing.assert_allclose(acc["min"], base.min(0)) and np.testing.assert_allclose(acc["max"], base.max(0))
+    idx = read_accessor(doc, binary, prim["indices"]).reshape(-1, 3)
+    assert np.array_equal(idx, eyed_face.skin.faces)
+    targets = prim["targets"]
+    assert len(targets) == len(files.times) == len(doc["meshes"][skin_node["mesh"]]["weights"])
+    for k, t in enumerate(files.times):
+        tacc = doc["accessors"][targets[k]["POSITION"]]
+        assert tacc["count"] == n and tacc["sparse"]["count"] == len(deformer.vertex_ids)
+        delta = read_accessor(doc, binary, targets[k]["POSITION"])
+        np.testing.assert_allclose(tacc["min"], delta.min(0), rtol=1e-6)
+        np.testing.assert_allclose(tacc["max"], delta.max(0), rtol=1e-6)
+        frame = deformer.deform(float(t)).astype(np.float32)
+        np.testing.assert_allclose(base + delta, frame, rtol=0, atol=2e-5)  # float32 precision
+        nrm = read_accessor(doc, binary, targets[k]["NORMAL"])
+        rest_n = read_accessor(doc, binary, prim["attributes"]["NORMAL"])
+        new_n = trimesh.Trimesh(frame, eyed_face.skin.faces, process=False).vertex_normals
+        cos = np.einsum("ij,ij->i", (rest_n + nrm), new_n) / np.linalg.norm(rest_n + nrm, axis=1)
+        assert np.percentile(cos, 1) > 0.999
+    anim = doc["animations"][0]
+    assert anim["channels"][0]["target"] == {"node": doc["nodes"].index(skin_node), "path": "weights"}
+    sampler = anim["samplers"][0]
+    assert sampler["interpolation"] in ("LINEAR", "STEP")
+    key_t = read_accessor(doc, binary, sampler["input"]).ravel()
+    np.testing.assert_allclose(key_t, files.times, atol=1e-7)
+    weights = read_accessor(doc, binary, sampler["output"]).reshape(len(key_t), -1)
+    assert np.array_equal(weights, np.eye(len(key_t)))
+    names = {nd.get("name") for nd in doc["nodes"]}
+    assert {"eye_l.sclera", "eye_r.sclera"} <= names
+    root = doc["nodes"][doc["scenes"][0]["nodes"][0]]
+    assert len(root["children"]) == 3
+
+
+def test06_manifest(written):
+    _, files, out = written
+    m = json.loads(files.manifest.read_text())
+    assert m["times"] == [0.0, 0.25, 0.5, 0.75, 1.0]
+    names = [la["name"] for la in m["layers"]]
+    assert "dimple_l" in names and "crow_r" in names
+    crow = next(la for la in m["layers"] if la["name"] == "crow_l")
+    assert crow["paper_t"][0] == 4.0 and crow["paper_t"][-1] == pytest.approx(10.0)
+    assert crow["envelope"][0] == 0.0 and crow["envelope"][-1] == 1.0
+    assert m["files"]["glb"] == "animation.glb" and len(m["files"]["frames"]) == 5
+    assert all((out / f).is_file() for f in m["files"]["frames"])
+
+
+def test07_layers_and_bad_times(eyed_face, tmp_path, face_factory):
+    layers = load_expression("frown").layers
+    files = write_animation(eyed_face, layers, [0.0, 0.5], tmp_path / "a", ply=False)
+    assert files.frames == () and files.glb.is_file()
+    with pytest.raises(InputError, match="times"):
+        write_animation(eyed_face, layers, "0:1:-1", tmp_path / "b")
+    other = face_factory(subdivisions=5)
+    with pytest.raises(InputError, match="another face"):
+        write_animation(other, prepare(eyed_face, layers), "0", tmp_path / "c")
+
+
+def test08_mesh_command(eyed_face, tmp_path):
+    p = argparse.ArgumentParser()
+    add_mesh_arguments(p)
+    args = p.parse_args(["--expression", "frown", "--expression", "tremble", "--times", "0:0.5:0.25",
+                         "--out", str(tmp_path / "m"), "--valid-fraction", "0.5", "--no-frames"])
+    assert run_mesh(args, eyed_face) == 0
+    m = json.loads((tmp_path / "m" / "manifest.json").read_text())
+    assert [e["name"] for e in m["expressions"]] == ["frown", "tremble"]
+    for la in m["layers"]:
+        assert la["valid_vertices"] == round(0.5 * la["region_vertices"])
+    assert (tmp_path / "m" / "animation.glb").is_file()
