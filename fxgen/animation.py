@@ -322,7 +322,7 @@ def read_accessor(doc: dict, binary: bytes, index: int) -> np.ndarray:
 
 
 def _build_glb(face: Face, deformer: Deformer, times: np.ndarray, frames_pos, frames_nrm,
-               nrm_ids: np.ndarray, target_names: list[str]) -> bytes:
+               nrm_ids: np.ndarray, target_names: list[str], tear_frames=()) -> bytes:
     skin = face.skin
     rest = np.asarray(skin.vertices, dtype=np.float64)
     n = len(rest)
@@ -379,6 +379,35 @@ def _build_glb(face: Face, deformer: Deformer, times: np.ndarray, frames_pos, fr
             "material": mat_index[part.material]}]})
         nodes.append({"name": name, "mesh": len(meshes) - 1})
         nodes[0]["children"].append(len(nodes) - 1)
+    # Tears change topology from frame to frame: one node per tear per frame, shown (scale 1)
+    # only at its own key time by a STEP scale channel.
+    samplers = [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"}]
+    channels = [{"sampler": 0, "target": {"node": 1, "path": "weights"}}]
+    if any(tear_frames):
+        materials.append({"name": "tear_water", "alphaMode": "BLEND", "pbrMetallicRoughness": {
+            "baseColorFactor": list(_MATERIAL_COLOURS.get("cornea", (0.9, 0.95, 1.0, 0.3))),
+            "metallicFactor": 0.0, "roughnessFactor": 0.05}})
+        water = len(materials) - 1
+    for k, tears in enumerate(tear_frames):
+        for name, mesh in tears:
+            tv = np.asarray(mesh.vertices, dtype=np.float64)
+            t_pos = b.accessor(tv.astype(np.float32), "VEC3", target=_ARRAY_BUFFER, minmax=True)
+            t_nrm = b.accessor(vertex_normals(tv, mesh.faces).astype(np.float32), "VEC3",
+                               target=_ARRAY_BUFFER)
+            t_ind = b.accessor(np.asarray(mesh.faces, dtype=np.uint32).reshape(-1), "SCALAR",
+                               target=_ELEMENT_ARRAY_BUFFER)
+            meshes.append({"name": f"{name}_{target_names[k]}", "primitives": [{
+                "attributes": {"POSITION": t_pos, "NORMAL": t_nrm}, "indices": t_ind,
+                "mode": 4, "material": water}]})
+            shown = np.zeros((len(times), 3), dtype=np.float32)
+            shown[k] = 1.0
+            nodes.append({"name": f"{name}_{target_names[k]}", "mesh": len(meshes) - 1,
+                          "scale": [1.0, 1.0, 1.0] if k == 0 else [0.0, 0.0, 0.0]})
+            nodes[0]["children"].append(len(nodes) - 1)
+            samplers.append({"input": t_acc, "output": b.accessor(shown, "VEC3"),
+                             "interpolation": "STEP"})
+            channels.append({"sampler": len(samplers) - 1,
+                             "target": {"node": len(nodes) - 1, "path": "scale"}})
     binary = b.binary()
     doc = {
         "asset": {"version": "2.0", "generator": "fxgen.animation"},
@@ -387,9 +416,7 @@ def _build_glb(face: Face, deformer: Deformer, times: np.ndarray, frames_pos, fr
         "nodes": nodes,
         "meshes": meshes,
         "materials": materials,
-        "animations": [{"name": "play",
-                        "samplers": [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"}],
-                        "channels": [{"sampler": 0, "target": {"node": 1, "path": "weights"}}]}],
+        "animations": [{"name": "play", "samplers": samplers, "channels": channels}],
         "accessors": b.accessors,
         "bufferViews": b.buffer_views,
         "buffers": [{"byteLength": len(binary)}],
@@ -445,7 +472,7 @@ def _one_ring(faces: np.ndarray, ids: np.ndarray, n: int) -> np.ndarray:
 
 
 def write_animation(face: Face, deformer_or_layers, times, out_dir, *, ply: bool = True,
-                    glb: bool = True, info: dict | None = None) -> AnimationFiles:
+                    glb: bool = True, info: dict | None = None, tears=()) -> AnimationFiles:
     """Write the animated face: PLY frames, ``animation.glb`` and ``manifest.json``.
 
     Parameters
@@ -462,6 +489,10 @@ def write_animation(face: Face, deformer_or_layers, times, out_dir, *, ply: bool
         Whether to write the PLY frames / the GLB.
     info : dict, optional
         Extra JSON-serialisable entries for the manifest (e.g. expression names).
+    tears : sequence of fxgen.tears.TearSpec, optional
+        Tears built on each frame's deformed skin (so they follow it): one PLY per tear per
+        frame (``<tear>_<frame>.ply``) and, in the GLB, one node per tear per frame shown only
+        at its own time.
 
     Returns
     -------
@@ -494,6 +525,9 @@ def write_animation(face: Face, deformer_or_layers, times, out_dir, *, ply: bool
     digits = max(4, len(str(len(times) - 1)))
     names = [f"frame_{k:0{digits}d}" for k in range(len(times))]
     frame_paths: list[Path] = []
+    tear_paths: list[Path] = []
+    tear_frames: list[list] = []
+    tear_counts: list[dict] = []
     d_pos, d_nrm = [], []
     buf = deformer.new_buffer()
     for k, t in enumerate(times):
@@ -502,6 +536,18 @@ def write_animation(face: Face, deformer_or_layers, times, out_dir, *, ply: bool
             path = out / f"{names[k]}.ply"
             _write_atomic(path, _ply_bytes(verts, skin_faces))
             frame_paths.append(path)
+        if tears:
+            from fxgen.tears import tear_meshes
+
+            frame_face = face.with_skin_vertices(np.asarray(verts, dtype=np.float64))
+            meshes = tear_meshes(frame_face, tears, float(t))
+            tear_frames.append(meshes)
+            tear_counts.append({n: [len(m.vertices), len(m.faces)] for n, m in meshes})
+            if ply:
+                for name, mesh in meshes:
+                    path = out / f"{name}_{names[k]}.ply"
+                    _write_atomic(path, _ply_bytes(mesh.vertices, mesh.faces))
+                    tear_paths.append(path)
         if glb:
             rest_u = deformer.rest_vertices[deformer.vertex_ids]
             d_pos.append((verts[deformer.vertex_ids].astype(np.float32)
@@ -511,7 +557,8 @@ def write_animation(face: Face, deformer_or_layers, times, out_dir, *, ply: bool
     glb_path = None
     if glb:
         glb_path = out / "animation.glb"
-        _write_atomic(glb_path, _build_glb(face, deformer, times, d_pos, d_nrm, nrm_ids, names))
+        _write_atomic(glb_path, _build_glb(face, deformer, times, d_pos, d_nrm, nrm_ids, names,
+                                           tear_frames))
     manifest = {
         "generator": "fxgen.animation",
         "face": {"source": face.source, "skin_vertices": n, "skin_faces": len(skin_faces),
@@ -530,12 +577,18 @@ def write_animation(face: Face, deformer_or_layers, times, out_dir, *, ply: bool
             }
             for pl in deformer.layers
         ],
+        "tears": {
+            "specs": [spec.model_dump(mode="json") for spec in tears],
+            "vertices_faces_per_frame": tear_counts,
+        },
         "files": {
             "frames": [p.name for p in frame_paths],
+            "tear_frames": [p.name for p in tear_paths],
             "glb": glb_path.name if glb_path else None,
             "glb_layout": "root node 'face' (scale 0.001, mm to m) > skin node with one sparse "
                           "morph target per frame + static part nodes; animation 'play': "
-                          "LINEAR weights, weight 1 on target k at times[k]",
+                          "LINEAR weights, weight 1 on target k at times[k]; tears: one node "
+                          "per tear per frame, STEP scale 1 at its own time and 0 elsewhere",
         },
     }
     if info:
@@ -553,7 +606,7 @@ def write_animation(face: Face, deformer_or_layers, times, out_dir, *, ply: bool
 def add_mesh_arguments(parser) -> None:
     """Add the ``fxgen mesh`` options (the face-source options are the caller's)."""
     g = parser.add_argument_group("expression and animation")
-    g.add_argument("--expression", action="append", required=True, metavar="NAME_OR_FILE",
+    g.add_argument("--expression", action="append", default=[], metavar="NAME_OR_FILE",
                    help="expression preset name (scenes/expressions) or TOML file; repeatable, "
                         "the layers of all combine")
     g.add_argument("--times", default="0:2:0.04",
@@ -564,6 +617,11 @@ def add_mesh_arguments(parser) -> None:
                    help="override every layer's valid_fraction, in (0, 1]")
     g.add_argument("--seed-layers", type=int, default=None,
                    help="override every layer's valid-vertex seed (layer i gets seed + i)")
+    g.add_argument("--tear", action="append", default=[], metavar="KIND_OR_PRESET",
+                   help="a tear: 'shed' or 'drip' (on --side), a preset (scenes/tears) or a "
+                        "TOML file; repeatable")
+    g.add_argument("--side", choices=("left", "right"), default="left",
+                   help="the subject's side for --tear shed/drip (default left)")
     g.add_argument("--no-frames", action="store_true", help="write no PLY frames")
     g.add_argument("--no-glb", action="store_true", help="write no animation.glb")
 
@@ -576,8 +634,14 @@ def run_mesh(args, face: Face) -> int:
 
     from fxgen.expressions import combine_layers, load_expression
 
+    from fxgen.tears import default_tear, load_tear
+
+    if not args.expression and not args.tear:
+        raise InputError("fxgen mesh needs at least one --expression or --tear")
     start = _time.perf_counter()
     times = parse_times(args.times)
+    tears = [default_tear(t, args.side) if t in ("shed", "drip") else load_tear(t)
+             for t in args.tear]
     exprs = [load_expression(e) for e in args.expression]
     layers = list(combine_layers(exprs))
     changes = {}
@@ -593,10 +657,11 @@ def run_mesh(args, face: Face) -> int:
     files = write_animation(
         face, deformer, times, args.out, ply=not args.no_frames, glb=not args.no_glb,
         info={"expressions": [{"name": e.name, "source": str(e.source)} for e in exprs]},
+        tears=tears,
     )
     con = Console(highlight=False)
     con.print(
-        f"{len(times)} frames of {', '.join(e.name for e in exprs)} "
+        f"{len(times)} frames of {', '.join([e.name for e in exprs] + list(args.tear))} "
         f"({len(layers)} layers, {len(deformer.vertex_ids)} of {len(face.skin.vertices)} skin "
         f"vertices move) -> {args.out} ({_time.perf_counter() - start:.1f} s)"
     )

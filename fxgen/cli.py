@@ -136,10 +136,21 @@ def cmd_face(args) -> int:
     return 0
 
 
+def _face_at_time(face, expressions, time: float):
+    """``face`` with the named expressions' layers applied at animation ``time`` (seconds)."""
+    if not expressions:
+        return face
+    from fxgen.expressions import combine_layers, load_expression
+    from fxgen.layers import prepare
+
+    layers = combine_layers([load_expression(e) for e in expressions])
+    return prepare(face, layers).face_at(time)
+
+
 def cmd_preview(args) -> int:
     from render.preview import render_preview
 
-    face = _face_from_args(args)
+    face = _face_at_time(_face_from_args(args), args.expression, args.time)
     choice, views = render_preview(
         face, args.out, views=tuple(args.views), lights=args.lights, settings=args.settings,
         resolution=args.resolution, spp=args.spp, variant=args.variant,
@@ -189,6 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=_resolution, default=None, help="N or WxH pixels")
     p.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel")
     p.add_argument("--variant", default=None, help="Mitsuba variant or auto")
+    p.add_argument(
+        "--expression", action="append", default=[], metavar="NAME",
+        help="expression preset (scenes/expressions) or TOML file; repeatable, layers combine",
+    )
+    p.add_argument("--time", type=float, default=1.0, help="animation time in seconds (default 1)")
 
     from fxgen.animation import add_mesh_arguments  # numpy and trimesh only, never mitsuba
 

@@ -149,3 +149,39 @@ def test08_mesh_command(eyed_face, tmp_path):
     for la in m["layers"]:
         assert la["valid_vertices"] == round(0.5 * la["region_vertices"])
     assert (tmp_path / "m" / "animation.glb").is_file()
+
+
+def test_tears_follow_frames_in_ply_and_glb(tmp_path):
+    """Each frame gets its own closed tear mesh; the GLB shows tear k only at times[k]."""
+    import sys
+    from pathlib import Path
+
+    import trimesh as _trimesh
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _tear_faces import ellipsoid_head
+
+    from fxgen.animation import read_accessor, read_glb, write_animation
+    from fxgen.tears import default_tear
+
+    face = ellipsoid_head(5)
+    files = write_animation(face, [], "0.5:1.5:0.5", tmp_path, tears=[default_tear("shed", "left")])
+    tear_plys = sorted(tmp_path.glob("shed_left_frame_*.ply"))
+    assert len(tear_plys) == 3
+    sizes = []
+    for p in tear_plys:
+        mesh = _trimesh.load(p, process=False)
+        assert mesh.is_watertight and mesh.volume > 0
+        sizes.append(len(mesh.faces))
+    assert sizes == sorted(sizes) and sizes[0] < sizes[-1]  # the tear grows
+    doc, binary = read_glb(files.glb)
+    anim = doc["animations"][0]
+    tear_channels = [c for c in anim["channels"] if c["target"]["path"] == "scale"]
+    assert len(tear_channels) == 3
+    for k, ch in enumerate(tear_channels):
+        sampler = anim["samplers"][ch["sampler"]]
+        assert sampler["interpolation"] == "STEP"
+        scale = read_accessor(doc, binary, sampler["output"])
+        assert np.array_equal(scale[:, 0], (np.arange(3) == k).astype(np.float32))
+        node = doc["nodes"][ch["target"]["node"]]
+        assert node["name"] == f"shed_left_{files.frames[k].stem}"

@@ -1,0 +1,215 @@
+"""Tests of shedding tears (Lin & Cheng §4.2): closed shells embedded in the skin, growing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from _tear_faces import ellipsoid_head
+from fxgen.errors import InputError, MissingLandmarkError
+from fxgen.tears import shedding_tear, skin_wetness, tear_meshes, tear_path
+from fxgen.tears._surface import SkinPatch, ray_triangle_hits, vertex_normals
+from fxgen.tears.shedding import _polyline_coords, _shedding_tear, _truncate
+from fxgen.tears.spec import TearSpec, tear_from_dict
+
+#: Signed distances of shell vertices match their targets to this, mm (flat skin triangles,
+#: offsets along averaged vertex normals).
+SD_TOL = 2e-3
+
+SPEC = TearSpec(kind="shed", side="left", path_length_mm=30.0, roughness=0.08, seed=3)
+TIMES = (0.0, 0.4, 0.8, 1.2)
+
+
+@pytest.fixture(scope="module")
+def head():
+    face = ellipsoid_head(6)
+    return face, SkinPatch(face.skin.vertices, face.skin.faces)
+
+
+@pytest.fixture(scope="module")
+def frames(head):
+    face, _ = head
+    return [shedding_tear(face, SPEC, t) for t in TIMES]
+
+
+def _edges_twice(faces):
+    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    _, counts = np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
+    return len(np.unique(e, axis=0)) == len(e) and np.all(counts == 2)
+
+
+def test01_closed_manifold_outward_every_frame(head, frames):
+    face, skin = head
+    for r in frames:
+        m, nb = r.mesh, r.n_base
+        assert m.is_watertight and m.is_winding_consistent and _edges_twice(m.faces)
+        assert m.volume > 0
+        assert len(m.vertices) == 2 * nb
+        # top faces face away from the skin, bottom faces into it
+        top = m.faces[(m.faces >= nb).all(axis=1)]
+        bot = m.faces[(m.faces < nb).all(axis=1)]
+        c_top = m.vertices[top].mean(axis=1)
+        _, _, tri, bary = skin.closest(c_top)
+        n_skin = skin.normal_at(tri, bary)
+        assert (np.einsum("ij,ij->i", m.face_normals[(m.faces >= nb).all(axis=1)], n_skin) > 0.5).all()
+        _, _, tri, bary = skin.closest(m.vertices[bot].mean(axis=1))
+        assert (np.einsum("ij,ij->i", m.face_normals[(m.faces < nb).all(axis=1)], skin.normal_at(tri, bary)) < -0.9).all()
+
+
+def test02_bottom_inside_top_outside(head, frames):
+    _, skin = head
+    for r in frames:
+        sd = skin.signed_distance(r.mesh.vertices)
+        nb = r.n_base
+        np.testing.assert_allclose(sd[:nb], -SPEC.embed_depth_mm, atol=SD_TOL)
+        assert sd[nb:].min() >= SPEC.thickness_mm - SD_TOL
+        peak = SPEC.thickness_mm * SPEC.head_factor + SPEC.bump_height_mm
+        assert sd[nb:].max() <= peak + SD_TOL
+        assert sd[nb:].max() >= SPEC.thickness_mm * SPEC.head_factor - 0.05  # the head bead
+
+
+def test03_no_air_gap_under_the_film(head, frames):
+    """Rays from the top surface straight down meet the skin before leaving the water."""
+    face, _ = head
+    r = frames[-1]
+    m, nb = r.mesh, r.n_base
+    is_top = (m.faces >= nb).all(axis=1)
+    origins = m.vertices[m.faces[is_top]].mean(axis=1)
+    _, _, tri, bary = SkinPatch(face.skin.vertices, face.skin.faces).closest(origins)
+    dirs = -SkinPatch(face.skin.vertices, face.skin.faces).normal_at(tri, bary)  # straight down
+    sv, sf = np.asarray(face.skin.vertices), np.asarray(face.skin.faces)
+    _, near = cKDTree(sv[sf].mean(axis=1)).query(origins, k=12)
+    t_skin = ray_triangle_hits(origins, dirs, sv[sf[near]], max_t=5.0)
+    exits = m.faces[~is_top]  # bottom and side walls: where a ray would leave the water
+    _, nearb = cKDTree(m.vertices[exits].mean(axis=1)).query(origins, k=64)
+    t_exit = ray_triangle_hits(origins, dirs, m.vertices[exits[nearb]], max_t=5.0)
+    assert np.isfinite(t_skin).all() and np.isfinite(t_exit).all()
+    assert (t_skin < t_exit).all()
+
+
+def test04_covered_length_grows_as_s_plus_ct(head, frames):
+    face, _ = head
+    path = tear_path(face, SPEC)
+    hw = SPEC.width_mm / 2
+    for time, r in zip(TIMES, frames):
+        h = min(SPEC.timing.s + SPEC.timing.c * SPEC.timing.paper_t(time), path.length)
+        assert r.covered_length_mm == pytest.approx(h)
+        base = r.mesh.vertices[: r.n_base]
+        pts, nrm, cum = _truncate(path, path.length)
+        _, sigma, lateral = _polyline_coords(base, pts, nrm, cum)
+        # the outline: the capsule of half-width hw around the path's first h mm
+        assert sigma.max() == pytest.approx(h + hw, abs=0.1)
+        assert sigma.min() == pytest.approx(-hw, abs=0.1)
+        assert np.abs(lateral).max() == pytest.approx(hw, abs=0.1)
+    late = shedding_tear(face, SPEC, 2.5)  # s + c t = 40.5 mm > the 30 mm path
+    assert late.covered_length_mm == pytest.approx(path.length)  # clipped at the end
+    assert np.all(np.diff([r.mesh.volume for r in frames]) > 0)
+
+
+def _heights(r):
+    v = r.mesh.vertices
+    return np.linalg.norm(v[r.n_base :] - v[: r.n_base], axis=1) - SPEC.embed_depth_mm
+
+
+def test05_noise_only_raises(head):
+    face, _ = head
+    plain = _shedding_tear(face, SPEC.model_copy(update={"roughness": 0.0}), 0.6)
+    raw = _shedding_tear(face, SPEC, 0.6, smooth=False)
+    smooth = _shedding_tear(face, SPEC, 0.6)
+    assert plain.n_base == raw.n_base == smooth.n_base
+    d_raw, d_smooth = _heights(raw) - _heights(plain), _heights(smooth) - _heights(plain)
+    assert d_raw.min() >= -1e-12 and d_smooth.min() >= -1e-12  # before and after MLS
+    frac = np.mean(d_raw > 1e-9)
+    assert 0.5 * SPEC.roughness < frac < 2 * SPEC.roughness  # density follows roughness
+    assert d_smooth.max() < d_raw.max()  # MLS smoothed the spikes...
+    assert np.mean(d_smooth > 1e-6) > 2 * frac  # ...into wider bumps
+
+
+def test06_seed(head):
+    face, _ = head
+    a = shedding_tear(face, SPEC, 0.6).mesh
+    b = shedding_tear(face, SPEC, 0.6).mesh
+    c = shedding_tear(face, SPEC.model_copy(update={"seed": 4}), 0.6).mesh
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    assert len(a.vertices) == len(c.vertices)
+    nb = len(a.vertices) // 2
+    np.testing.assert_array_equal(a.vertices[:nb], c.vertices[:nb])
+    assert np.abs(a.vertices[nb:] - c.vertices[nb:]).max() > 1e-3
+
+
+def test07_bumps_stay_on_the_same_skin_as_the_tear_grows(head):
+    face, _ = head
+    r1, r2 = (_shedding_tear(face, SPEC, t, smooth=False) for t in (0.3, 0.6))
+    b1, b2 = r1.mesh.vertices[: r1.n_base], r2.mesh.vertices[: r2.n_base]
+    bumps1 = _heights(r1) - SPEC.thickness_mm
+    d, j = cKDTree(b2).query(b1)
+    # away from both heads (the bead moves with the front): the first 3 mm of the path
+    same = (d < 1e-9) & (np.linalg.norm(b1 - face.landmark("eye_inner_corner_l"), axis=1) < 3)
+    assert same.sum() > 100
+    np.testing.assert_allclose(bumps1[same], (_heights(r2) - SPEC.thickness_mm)[j[same]], atol=1e-12)
+
+
+def test08_follows_a_deformed_face(head):
+    face, _ = head
+    path = tear_path(face, SPEC)
+    centre = path.points[len(path.points) // 2]
+    v = np.asarray(face.skin.vertices)
+    n = vertex_normals(v, np.asarray(face.skin.faces))
+    bump = 1.5 * np.exp(-np.sum((v - centre) ** 2, axis=1) / (2 * 6.0**2))
+    moved = face.with_skin_vertices(v + bump[:, None] * n)
+    skin2 = SkinPatch(moved.skin.vertices, moved.skin.faces)
+    r = shedding_tear(moved, SPEC, 1.2)
+    sd = skin2.signed_distance(r.mesh.vertices)
+    np.testing.assert_allclose(sd[: r.n_base], -SPEC.embed_depth_mm, atol=SD_TOL)
+    assert sd[r.n_base :].min() >= SPEC.thickness_mm - SD_TOL
+    near = np.linalg.norm(r.mesh.vertices - centre, axis=1) < 2.0
+    assert near.any()
+    _, d_before, _, _ = SkinPatch(face.skin.vertices, face.skin.faces).closest(r.mesh.vertices[near])
+    assert d_before.min() > 1.0  # it moved out with the skin
+
+
+def test09_wetness(head, frames):
+    face, _ = head
+    r = frames[1]
+    w = r.wetness
+    assert w.dtype == np.float32 and w.shape == (len(face.skin.vertices),)
+    assert w.min() >= 0 and w.max() <= 1
+    path = tear_path(face, SPEC)
+    pts, nrm, cum = _truncate(path, r.covered_length_mm)
+    dist, _, _ = _polyline_coords(np.asarray(face.skin.vertices), pts, nrm, cum)
+    hw = SPEC.width_mm / 2
+    assert (dist < hw).sum() > 5 and np.all(w[dist < hw] == 1)
+    assert np.all(w[dist > hw + SPEC.wet_fade_mm] == 0)
+    np.testing.assert_array_equal(skin_wetness(face, [SPEC], TIMES[1]), w)
+    assert not skin_wetness(face, [SPEC.model_copy(update={"timing": SPEC.timing.model_copy(update={"onset": 5.0})})], 1.0).any()
+
+
+def test10_user_path_and_entry_point(head):
+    face, skin = head
+    spec = SPEC.model_copy(update={"path": ["eye_inner_corner_l", "nasolabial_l", (24.0, -35.0, 85.0)]})
+    p = tear_path(face, spec)
+    assert np.abs(skin.signed_distance(p.points)).max() < 1e-6  # snapped onto the skin
+    assert np.all(np.diff(p.points[:, 1]) <= 1e-9)
+    out = tear_meshes(face, [spec, SPEC.model_copy(update={"timing": SPEC.timing.model_copy(update={"onset": 9.0})})], 0.5)
+    assert [n for n, _ in out] == ["shed_left"] and out[0][1].is_watertight
+
+
+def test11_bad_inputs(head):
+    face, _ = head
+    with pytest.raises(InputError, match="thickness_mm"):
+        tear_from_dict({"kind": "shed", "thickness_mm": 0.01})
+    with pytest.raises(InputError, match="thickness_mm"):
+        tear_from_dict({"kind": "shed", "thickness_mm": 2.5})
+    with pytest.raises(InputError, match="uphill"):
+        tear_path(face, SPEC.model_copy(update={"path": ["nasolabial_l", "eye_inner_corner_l"]}))
+    with pytest.raises(InputError, match="leaves the face"):
+        tear_path(face, SPEC.model_copy(update={"path": ["eye_inner_corner_l", (20.0, -10.0, 140.0)]}))
+    with pytest.raises(InputError, match="leaves the face"):  # the chord cuts through the head
+        tear_path(face, SPEC.model_copy(update={"path": [(0.0, 100.0, 30.0), (0.0, -100.0, 30.0)]}))
+    bare = ellipsoid_head(6, drop=("nasolabial_l",))
+    with pytest.raises(MissingLandmarkError, match="nasolabial_l"):
+        shedding_tear(bare, SPEC, 0.5)
+    with pytest.raises(InputError, match="kind"):
+        shedding_tear(face, TearSpec(kind="drip"), 0.5)
