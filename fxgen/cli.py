@@ -151,9 +151,18 @@ def cmd_preview(args) -> int:
     from render.preview import render_preview
 
     face = _face_at_time(_face_from_args(args), args.expression, args.time)
+    tears, wetness = (), None
+    if args.tear:
+        from fxgen.tears import default_tear, load_tear, skin_wetness, tear_meshes
+
+        specs = [default_tear(t, args.side) if t in ("shed", "drip") else load_tear(t)
+                 for t in args.tear]
+        tears = tear_meshes(face, specs, args.time)
+        wetness = skin_wetness(face, specs, args.time)
     choice, views = render_preview(
         face, args.out, views=tuple(args.views), lights=args.lights, settings=args.settings,
         resolution=args.resolution, spp=args.spp, variant=args.variant,
+        tears=tears, wetness=wetness,
     )
     con = _console()
     con.print(f"variant {choice.variant} ({choice.reason})")
@@ -205,6 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="expression preset (scenes/expressions) or TOML file; repeatable, layers combine",
     )
     p.add_argument("--time", type=float, default=1.0, help="animation time in seconds (default 1)")
+    p.add_argument(
+        "--tear", action="append", default=[], metavar="KIND_OR_PRESET",
+        help="a tear: 'shed' or 'drip' (on --side), a preset (scenes/tears) or a TOML file",
+    )
+    p.add_argument("--side", choices=("left", "right"), default="left", help="side for --tear")
 
     from fxgen.animation import add_mesh_arguments  # numpy and trimesh only, never mitsuba
 

@@ -46,6 +46,7 @@ from typing import Literal, Sequence, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from fxgen.config import describe_validation_error, preset_dir
 from fxgen.errors import InputError
 from fxgen.layers import Layer, RegionSpec, Schedule, Term
 
@@ -141,12 +142,7 @@ class Expression:
 
 def expressions_dir() -> Path:
     """The presets folder: ``$FXGEN_SCENES_DIR/expressions``, else ``scenes/expressions``."""
-    env = os.environ.get("FXGEN_SCENES_DIR")
-    base = Path(env) if env else Path(__file__).resolve().parents[1] / "scenes"
-    path = base / "expressions"
-    if not path.is_dir():
-        raise InputError(f"expression presets folder {path} does not exist (set FXGEN_SCENES_DIR)")
-    return path
+    return preset_dir("expressions")
 
 
 def expression_names(folder: Path | None = None) -> list[str]:
@@ -154,14 +150,6 @@ def expression_names(folder: Path | None = None) -> list[str]:
     folder = expressions_dir() if folder is None else Path(folder)
     return sorted(p.stem for p in folder.glob("*.toml"))
 
-
-def _format_errors(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        key = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-        parts.append(f"key {key!r}: {msg} (got {e.get('input')!r})")
-    return "; ".join(parts)
 
 
 def _sub(value, side: str | None):
@@ -249,7 +237,7 @@ def _load(path: Path, stack: tuple[Path, ...]) -> tuple[str, list[Layer]]:
     try:
         model = ExpressionModel.model_validate(data)
     except ValidationError as err:
-        raise InputError(f"{path}: {_format_errors(err)}") from None
+        raise InputError(f"{path}: {describe_validation_error(err)}") from None
     layers: list[Layer] = []
     for j, inc in enumerate(model.include):
         inc_path = path.parent / f"{inc}.toml"

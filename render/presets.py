@@ -5,13 +5,13 @@ Every error names the file, the key and what was expected. Unknown keys are erro
 
 from __future__ import annotations
 
-import os
 import tomllib
 from pathlib import Path
 from typing import Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from fxgen.config import describe_validation_error, scenes_dir
 from fxgen.errors import InputError
 
 Vec3 = tuple[float, float, float]
@@ -98,29 +98,11 @@ KINDS: dict[str, type[_Model]] = {
 M = TypeVar("M", bound=_Model)
 
 
-def scenes_dir() -> Path:
-    """The presets folder: ``$FXGEN_SCENES_DIR``, else ``scenes/`` beside the packages."""
-    env = os.environ.get("FXGEN_SCENES_DIR")
-    path = Path(env) if env else Path(__file__).resolve().parents[1] / "scenes"
-    if not path.is_dir():
-        raise InputError(f"presets folder {path} does not exist (set FXGEN_SCENES_DIR)")
-    return path
-
 
 def preset_names(kind: str) -> list[str]:
     """Names of the presets of ``kind`` (``cameras``, ``lights``, ``render``)."""
     return sorted(p.stem for p in (scenes_dir() / kind).glob("*.toml"))
 
-
-def _format_errors(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        key = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        parts.append(f"key {key!r}: {msg} (got {e.get('input')!r})")
-    return "; ".join(parts)
 
 
 def load_model(path: Path, model: type[M]) -> M:
@@ -136,7 +118,7 @@ def load_model(path: Path, model: type[M]) -> M:
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        raise InputError(f"{path}: {_format_errors(err)}") from None
+        raise InputError(f"{path}: {describe_validation_error(err)}") from None
 
 
 def load_preset(kind: str, name: str):

@@ -39,8 +39,14 @@ def render_preview(
     resolution: tuple[int, int] | None = None,
     spp: int | None = None,
     variant: str | None = None,
+    tears=(),
+    wetness=None,
 ) -> tuple[VariantChoice, list[RenderedView]]:
-    """Render ``face`` from each camera preset in ``views`` to ``out_dir/<view>.{exr,png}``."""
+    """Render ``face`` from each camera preset in ``views`` to ``out_dir/<view>.{exr,png}``.
+
+    ``tears`` are ``(name, trimesh.Trimesh)`` water shells and ``wetness`` the skin's
+    per-vertex wetness (see :func:`fxgen.tears.tear_meshes` and :func:`fxgen.tears.skin_wetness`).
+    """
     cams = {v: presets.load_preset("cameras", v) for v in views}
     rig = presets.load_preset("lights", lights)
     cfg = presets.load_preset("render", settings)
@@ -56,7 +62,7 @@ def render_preview(
     choice = use_variant(cfg.variant)
     import mitsuba as mi
 
-    shapes = scene.face_shapes(face)
+    shapes = scene.face_shapes(face, tears=tears, wetness=wetness)
     out_dir = Path(out_dir)
     done = []
     for view, cam in cams.items():
@@ -65,6 +71,7 @@ def render_preview(
             "lights": {"preset": lights, **rig.model_dump()},
             "render": cfg.model_dump(),
             "face": {"source": face.source, "skin_tone": face.skin_tone, **dict(face.params)},
+            "tears": {name: [len(m.vertices), len(m.faces)] for name, m in tears},
         }
         sc = scene.load_scene(scene.scene_dict(cam, rig, cfg, shapes))
         start = time.perf_counter()

@@ -14,34 +14,9 @@ from trimesh.triangles import closest_point as _closest_point_on_triangles
 from trimesh.triangles import points_to_barycentric
 
 from fxgen.errors import InputError
+from fxgen.meshops import vertex_normals
 
 __all__ = ["SkinPatch", "crop_faces", "vertex_normals", "ray_triangle_hits"]
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals.
-
-    Parameters
-    ----------
-    vertices : (n, 3) float
-    faces : (m, 3) int
-
-    Returns
-    -------
-    (n, 3) float
-        Unit normals; a vertex used by no face gets (0, 0, 1).
-    """
-    tri = vertices[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
-    out = np.zeros((len(vertices), 3))
-    flat = faces.ravel()
-    for k in range(3):
-        out[:, k] = np.bincount(flat, weights=np.repeat(fn[:, k], 3), minlength=len(vertices))
-    norm = np.linalg.norm(out, axis=1)
-    bad = norm <= 0
-    out[bad] = (0.0, 0.0, 1.0)
-    norm[bad] = 1.0
-    return out / norm[:, None]
 
 
 def crop_faces(vertices: np.ndarray, faces: np.ndarray, lo, hi) -> np.ndarray:

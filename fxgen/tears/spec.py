@@ -11,13 +11,13 @@ tear does not exist yet.
 
 from __future__ import annotations
 
-import os
 import tomllib
 from pathlib import Path
 from typing import Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from fxgen.config import describe_validation_error, preset_dir
 from fxgen.errors import InputError
 
 __all__ = [
@@ -232,10 +232,8 @@ class TearSpec(_Model):
 
 
 def tears_dir() -> Path:
-    """The tear presets folder: ``$FXGEN_SCENES_DIR/tears``, else ``scenes/tears`` of the repo."""
-    env = os.environ.get("FXGEN_SCENES_DIR")
-    base = Path(env) if env else Path(__file__).resolve().parents[2] / "scenes"
-    return base / "tears"
+    """The tear presets folder: ``$FXGEN_SCENES_DIR/tears``, else ``scenes/tears``."""
+    return preset_dir("tears")
 
 
 def tear_names() -> list[str]:
@@ -244,21 +242,13 @@ def tear_names() -> list[str]:
     return sorted(p.stem for p in d.glob("*.toml")) if d.is_dir() else []
 
 
-def _format_errors(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        key = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-        parts.append(f"key {key!r}: {msg} (got {e.get('input')!r})")
-    return "; ".join(parts)
-
 
 def tear_from_dict(data: dict, *, where: str = "tear spec") -> TearSpec:
     """Validate a plain dict into a :class:`TearSpec`; :class:`InputError` names the key."""
     try:
         return TearSpec.model_validate(data)
     except ValidationError as err:
-        raise InputError(f"{where}: {_format_errors(err)}") from None
+        raise InputError(f"{where}: {describe_validation_error(err)}") from None
 
 
 def load_tear(name_or_path) -> TearSpec:
