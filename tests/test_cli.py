@@ -80,3 +80,23 @@ def test09_info_names_the_auto_variant(capsys):
     assert main(["info"]) == 0
     out = capsys.readouterr().out
     assert "auto variant" in out and "LLVM" in out
+
+
+@pytest.mark.parametrize("ext", [".ply", ".obj", ".glb"])
+def test10_face_export_loads_back_with_its_landmarks(tmp_path, ext, capsys):
+    """`fxgen face --out` then load_face on the file and its landmarks: the same skin, in order."""
+    import numpy as np
+
+    from fxgen.face.loading import load_face
+    from fxgen.face.procedural import procedural_head
+
+    out = tmp_path / f"head{ext}"
+    assert main(["face", "--out", str(out)]) == 0
+    assert "skin vertices" in capsys.readouterr().out
+    lm = out.with_name("head.landmarks.json")
+    back = load_face(out, lm)
+    head = procedural_head()
+    assert np.array_equal(back.skin.faces, head.skin.faces)
+    assert np.allclose(back.skin.vertices, head.skin.vertices, atol=1e-3)  # float32 in GLB/PLY
+    for name, point in head.landmarks.items():
+        assert np.linalg.norm(back.landmarks[name] - point) < 1e-3
