@@ -177,6 +177,33 @@ def cmd_mesh(args) -> int:
     return run_mesh(args, _face_from_args(args))
 
 
+def cmd_render(args) -> int:
+    from render.commands import run_render
+
+    return run_render(args)
+
+
+def cmd_animate(args) -> int:
+    from render.commands import run_animate
+
+    return run_animate(args)
+
+
+def cmd_export_scene(args) -> int:
+    from render.commands import run_export_scene
+
+    return run_export_scene(args)
+
+
+def _stimulus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", type=Path, help="stimulus spec (TOML, see scenes/stimuli/)")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--times", type=float, nargs="+", default=None, help="times (s), replacing the spec's")
+    p.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel")
+    p.add_argument("--resolution", type=_resolution, default=None, help="N or WxH pixels")
+    p.add_argument("--variant", default=None, help="Mitsuba variant or auto")
+
+
 def build_parser() -> argparse.ArgumentParser:
     version = f"fxgen {__version__}"
     parser = argparse.ArgumentParser(
@@ -225,6 +252,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("mesh", cmd_mesh, "write an animated face: PLY frames, animation.glb and manifest.json")
     _add_face_source(p)
     add_mesh_arguments(p)
+
+    p = add("render", cmd_render, "render a stimulus spec to EXR + PNG (--pair: with and without its tears)")
+    _stimulus_args(p)
+    p.add_argument("--pair", action="store_true", help="also render the without-tear image of each time")
+
+    p = add("animate", cmd_animate, "render a stimulus as frames, GIF and MP4, updating the scene in place")
+    _stimulus_args(p)
+    p.add_argument("--frames", type=_positive_int, default=None, help="frames from the spec's first time")
+    p.add_argument("--fps", type=float, default=25.0, help="frames per second")
+    p.add_argument("--mode", choices=("inplace", "rebuild"), default="inplace", help="scene update strategy")
+
+    p = add("export-scene", cmd_export_scene, "write a stimulus's scene as Mitsuba XML plus PLY meshes")
+    _stimulus_args(p)
+    p.add_argument("--time", type=float, default=None, help="which time (default: the spec's first)")
+    p.add_argument("--without-tear", action="store_true", help="export the without-tear scene")
     return parser
 
 

@@ -102,3 +102,135 @@ def part_bsdf(material: str, *, iris_color=(0.16, 0.085, 0.035)) -> dict:
 def water_bsdf() -> dict:
     """Tear water: a smooth dielectric interface, IOR 1.333, for closed shells."""
     return {"type": "dielectric", "int_ior": WATER_IOR, "ext_ior": 1.0}
+
+
+def water_medium(absorption_per_mm) -> dict:
+    """Optional tear absorption: a purely absorbing homogeneous medium inside the water shell.
+
+    ``absorption_per_mm`` is sigma_a (3,) per millimetre (the scene unit). Pure water absorbs
+    about 4e-4 /mm in the red and far less in the blue, which a 0.2 mm film never shows; give
+    larger values only for tinted (e.g. stage) tears. Needs the ``volpath`` integrator.
+    """
+    sigma_a = np.asarray(absorption_per_mm, dtype=np.float64).reshape(3)
+    if not np.all(np.isfinite(sigma_a)) or np.any(sigma_a < 0):
+        raise InputError(f"tear absorption must be finite and >= 0 per mm, got {sigma_a.tolist()}")
+    return _homogeneous(sigma_a, np.zeros(3))
+
+
+# --- Subsurface skin --------------------------------------------------------------------------
+#
+# Jensen, Marschner, Levoy & Hanrahan 2001, "A practical model for subsurface light transport"
+# (SIGGRAPH 2001), Figure 5 table of measured parameters, "Skin1": reduced scattering
+# sigma_s' = (0.74, 0.88, 1.01) /mm and absorption sigma_a = (0.032, 0.17, 0.48) /mm (R, G, B),
+# eta = 1.3 in their measurement (we use SKIN_IOR = 1.4 for the boundary). The scene is in
+# millimetres, so these are per scene unit as they stand.
+#
+# Mitsuba's homogeneous medium takes sigma_t and the single-scattering albedo. We use an
+# isotropic phase function with sigma_s = sigma_s' (the similarity relation with g = 0), so
+# sigma_t = sigma_s' + sigma_a and albedo = sigma_s' / sigma_t.
+JENSEN_SKIN1_SIGMA_S_REDUCED = (0.74, 0.88, 1.01)
+JENSEN_SKIN1_SIGMA_A = (0.032, 0.17, 0.48)
+#: GGX roughness (alpha) of the skin's dielectric boundary, dry and wet.
+SKIN_BOUNDARY_ALPHA = 0.35
+WET_BOUNDARY_ALPHA = 0.08
+#: Rec. 709 luminance weights of linear sRGB.
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def dipole_diffuse_albedo(sigma_s_reduced, sigma_a, ior: float = SKIN_IOR) -> np.ndarray:
+    """Total diffuse reflectance R_d of a semi-infinite medium (Jensen et al. 2001, eq. 6-7).
+
+    ``R_d = a'/2 (1 + exp(-4/3 A sqrt(3 (1 - a')))) exp(-sqrt(3 (1 - a')))`` with the reduced
+    albedo ``a' = sigma_s' / (sigma_s' + sigma_a)``, ``A = (1 + F_dr) / (1 - F_dr)`` and the
+    diffuse Fresnel reflectance ``F_dr = -1.440/eta^2 + 0.710/eta + 0.668 + 0.0636 eta``.
+    """
+    ss = np.asarray(sigma_s_reduced, dtype=np.float64)
+    sa = np.asarray(sigma_a, dtype=np.float64)
+    a = ss / (ss + sa)
+    fdr = -1.440 / ior**2 + 0.710 / ior + 0.668 + 0.0636 * ior
+    big_a = (1.0 + fdr) / (1.0 - fdr)
+    root = np.sqrt(3.0 * (1.0 - a))
+    return 0.5 * a * (1.0 + np.exp(-4.0 / 3.0 * big_a * root)) * np.exp(-root)
+
+
+def skin_absorption_scale(tone: float) -> float:
+    """The factor k(tone) by which subsurface skin scales Jensen's skin1 sigma_a.
+
+    The stated rule: keep skin1's sigma_s' and the *hue* of its sigma_a (all three channels
+    scaled by one factor, as more or less melanin would roughly do), and choose the factor so
+    that the luminance of the dipole diffuse albedo equals the luminance of
+    :func:`skin_albedo` (``tone``) -- the albedo that the principled skin uses. Skin1 itself
+    (k = 1) has R_d about (0.41, 0.22, 0.13), near tone 0.4. Solved by bisection in log k.
+    """
+    target = float(_LUMA @ skin_albedo(tone))
+    ss, sa = np.array(JENSEN_SKIN1_SIGMA_S_REDUCED), np.array(JENSEN_SKIN1_SIGMA_A)
+    lo, hi = np.log(1e-3), np.log(1e3)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        y = float(_LUMA @ dipole_diffuse_albedo(ss, sa * np.exp(mid)))
+        if y > target:  # too bright: more absorption
+            lo = mid
+        else:
+            hi = mid
+    return float(np.exp(0.5 * (lo + hi)))
+
+
+def skin_medium(tone: float) -> dict:
+    """The homogeneous medium inside subsurface skin (per mm; see the Jensen 2001 note above)."""
+    ss = np.array(JENSEN_SKIN1_SIGMA_S_REDUCED)
+    sa = np.array(JENSEN_SKIN1_SIGMA_A) * skin_absorption_scale(tone)
+    sigma_t = ss + sa
+    return _homogeneous(sigma_t, ss / sigma_t)
+
+
+def _homogeneous(sigma_t, albedo) -> dict:
+    """A homogeneous medium dict. Mitsuba reads an ``rgb`` sigma_t as a reflectance (each
+    channel in [0, 1]), so the largest channel goes into ``scale``: sigma_t = scale * rgb."""
+    sigma_t = np.asarray(sigma_t, dtype=np.float64)
+    scale = float(sigma_t.max()) if sigma_t.max() > 0 else 1.0
+    return {
+        "type": "homogeneous",
+        "sigma_t": rgb(sigma_t / scale),
+        "albedo": rgb(albedo),
+        "scale": scale,
+        "phase": {"type": "isotropic"},
+    }
+
+
+def subsurface_skin_bsdf(*, alpha: float = SKIN_BOUNDARY_ALPHA) -> dict:
+    """The boundary of subsurface skin: a rough dielectric, skin IOR outside-in."""
+    return {
+        "type": "roughdielectric",
+        "distribution": "ggx",
+        "alpha": float(alpha),
+        "int_ior": SKIN_IOR,
+        "ext_ior": 1.0,
+    }
+
+
+def wet_subsurface_skin_bsdf(*, wetness_attribute: str = "vertex_wetness") -> dict:
+    """Subsurface skin's boundary, smoother where the wetness attribute says it is wet.
+
+    Only the gloss changes: the darkening of wet skin comes out of the medium itself (light
+    leaves less often through a smoother interface) rather than an albedo scale.
+    """
+    return {
+        "type": "blendbsdf",
+        "weight": {"type": "mesh_attribute", "name": wetness_attribute},
+        "bsdf_0": subsurface_skin_bsdf(),
+        "bsdf_1": subsurface_skin_bsdf(alpha=WET_BOUNDARY_ALPHA),
+    }
+
+
+#: Skin models a stimulus may ask for.
+SKIN_MODELS: tuple[str, ...] = ("principled", "subsurface")
+
+
+def skin_material(tone: float, model: str = "principled", *, wet: bool = False) -> tuple[dict, dict | None]:
+    """``(bsdf, interior medium or None)`` for a skin ``model`` (see :data:`SKIN_MODELS`)."""
+    if model == "principled":
+        return (wet_skin_bsdf(tone) if wet else skin_bsdf(tone)), None
+    if model == "subsurface":
+        bsdf = wet_subsurface_skin_bsdf() if wet else subsurface_skin_bsdf()
+        return bsdf, skin_medium(tone)
+    raise InputError(f"unknown skin model {model!r}; valid: {', '.join(SKIN_MODELS)}")

@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 
-def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attributes=None):
+def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attributes=None,
+               interior: dict | None = None):
     """A ``mi.Mesh`` with ``bsdf`` attached.
 
     Parameters
@@ -26,6 +27,8 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attribut
     attributes : dict[str, (n,) float], optional
         Per-vertex scalar attributes, e.g. ``{"vertex_wetness": w}``, that textures of type
         ``mesh_attribute`` read by name (names must start with ``vertex_``).
+    interior : dict, optional
+        A medium (``mi.load_dict`` convention) filling the closed mesh, for ``volpath``.
     """
     import mitsuba as mi
 
@@ -33,6 +36,8 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attribut
     faces = np.ascontiguousarray(faces, dtype=np.uint32)
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(bsdf)
+    if interior is not None:
+        props["interior"] = mi.load_dict(interior)
     mesh = mi.Mesh(
         name, len(vertices), len(faces), props, has_vertex_normals=normals is not None
     )
@@ -67,3 +72,41 @@ def set_geometry(mesh, vertices, faces=None, normals=None) -> None:
         kind = type(params[key])
         params[key] = kind(np.ascontiguousarray(arr).ravel())
     params.update()
+
+
+def scene_geometry_keys(params, shape_id: str) -> dict[str, str]:
+    """The ``mi.traverse(scene)`` keys of a mesh's geometry buffers, by buffer name."""
+    out = {}
+    for key in ("vertex_positions", "faces", "vertex_normals"):
+        full = f"{shape_id}.{key}"
+        if full in params:
+            out[key] = full
+    return out
+
+
+def set_scene_geometry(params, shape_id: str, vertices, faces=None, normals=None,
+                       attributes=None, *, update: bool = True) -> None:
+    """Write a mesh's new geometry through the *scene's* parameters (``mi.traverse(scene)``).
+
+    Unlike :func:`set_geometry` on a lone mesh, this makes the scene rebuild its BVH. In
+    Mitsuba 3.9.1 the vertex and face counts may change too (measured: a mesh of 162 vertices
+    grown to 642 and back renders right), so a growing tear never needs a scene rebuild.
+    ``update=False`` lets a caller batch several meshes into one ``params.update()``.
+    """
+    import mitsuba as mi
+
+    arrays = {"vertex_positions": np.asarray(vertices, dtype=np.float32)}
+    if faces is not None:
+        arrays["faces"] = np.asarray(faces, dtype=np.uint32)
+    if normals is not None:
+        arrays["vertex_normals"] = np.asarray(normals, dtype=np.float32)
+    for key, values in (attributes or {}).items():
+        arrays[key] = np.asarray(values, dtype=np.float32)
+    for key, arr in arrays.items():
+        full = f"{shape_id}.{key}"
+        kind = type(params[full])
+        flat = np.ascontiguousarray(arr).ravel()
+        params[full] = kind(flat.tolist()) if _scalar() and key.startswith("vertex_") and key not in (
+            "vertex_positions", "vertex_normals") else kind(flat)
+    if update:
+        params.update()

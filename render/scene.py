@@ -6,6 +6,7 @@ plain dicts that can be checked without rendering. Transforms need a Mitsuba var
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -80,43 +81,95 @@ def _up_for(position, target) -> tuple[float, float, float]:
     return (0.0, 0.0, 1.0) if abs(d[1]) > 0.99 * np.linalg.norm(d) else (0.0, 1.0, 0.0)
 
 
-def face_shapes(face, *, tears=(), wetness=None) -> dict:
+@dataclass(frozen=True, eq=False)
+class ShapeSpec:
+    """One mesh of a scene, as plain data: what :func:`face_shapes` builds and export writes.
+
+    Attributes
+    ----------
+    key : str
+        The scene dict key (and Mitsuba shape id): ``skin``, ``part_<name>``, ``tear_<name>``.
+    name : str
+        The mesh name.
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    normals : (n, 3) float or None
+    bsdf : dict
+    attributes : dict[str, (n,) float] or None
+    interior : dict or None
+        A medium inside the closed mesh (subsurface skin, absorbing tear water).
+    """
+
+    key: str
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray | None
+    bsdf: dict
+    attributes: dict | None = None
+    interior: dict | None = None
+
+
+def tear_key(name: str) -> str:
+    """The scene key of a tear called ``name``."""
+    return "tear_" + name.replace(".", "_")
+
+
+def shape_specs(face, *, tears=(), wetness=None, skin_model: str = "principled",
+                wet: bool | None = None, tear_absorption=None) -> list[ShapeSpec]:
+    """The meshes of a face's skin, tears and parts, in scene order (skin, tears, parts).
+
+    ``wet`` (default: whether ``wetness`` is given) selects the wet-skin BSDF, weighted by the
+    per-vertex ``wetness`` (zeros where it is None). A pair's two images both use the wet-skin
+    BSDF, the dry one with zero wetness, so that the skin's code path is the same in both.
+    """
+    skin = face.skin
+    wet = (wetness is not None) if wet is None else bool(wet)
+    skin_bsdf, skin_interior = materials.skin_material(face.skin_tone, skin_model, wet=wet)
+    attributes = None
+    if wet:
+        w = np.zeros(len(skin.vertices), np.float32) if wetness is None else wetness
+        attributes = {"vertex_wetness": np.clip(np.asarray(w, np.float32), 0.0, 1.0)}
+    out = [ShapeSpec("skin", "skin", skin.vertices, skin.faces, skin.vertex_normals,
+                     skin_bsdf, attributes, skin_interior)]
+    water_interior = None if tear_absorption is None else materials.water_medium(tear_absorption)
+    for name, mesh in tears:
+        out.append(ShapeSpec(tear_key(name), f"tear_{name}", mesh.vertices, mesh.faces,
+                             mesh.vertex_normals, materials.water_bsdf(), None, water_interior))
+    for name, part in face.parts.items():
+        mesh = part.mesh
+        out.append(ShapeSpec("part_" + name.replace(".", "_"), name, mesh.vertices, mesh.faces,
+                             mesh.vertex_normals, materials.part_bsdf(part.material)))
+    return out
+
+
+def build_shapes(specs) -> dict:
+    """Mitsuba meshes for :class:`ShapeSpec` values, by key (through the one mesh adapter)."""
+    from render.mesh_adapter import to_mitsuba
+
+    return {
+        s.key: to_mitsuba(s.name, s.vertices, s.faces, s.bsdf, normals=s.normals,
+                          attributes=s.attributes, interior=s.interior)
+        for s in specs
+    }
+
+
+def face_shapes(face, *, tears=(), wetness=None, skin_model: str = "principled",
+                wet: bool | None = None, tear_absorption=None) -> dict:
     """Mitsuba meshes for a face's skin, parts and tears.
 
     Keys are ``skin``, ``part_<name>`` and ``tear_<name>`` (dots become underscores: Mitsuba
     reserves them). ``tears`` is a sequence of ``(name, trimesh.Trimesh)`` closed water shells;
     ``wetness`` an optional (n_skin,) array in [0, 1] that darkens and glosses the skin.
+    See :func:`shape_specs` for the other options.
     """
-    from render.mesh_adapter import to_mitsuba
-
-    skin = face.skin
-    if wetness is None:
-        skin_bsdf, attributes = materials.skin_bsdf(face.skin_tone), None
-    else:
-        skin_bsdf = materials.wet_skin_bsdf(face.skin_tone)
-        attributes = {"vertex_wetness": np.clip(wetness, 0.0, 1.0)}
-    shapes = {
-        "skin": to_mitsuba(
-            "skin", skin.vertices, skin.faces, skin_bsdf,
-            normals=skin.vertex_normals, attributes=attributes,
-        )
-    }
-    for name, mesh in tears:
-        shapes["tear_" + name.replace(".", "_")] = to_mitsuba(
-            f"tear_{name}", mesh.vertices, mesh.faces, materials.water_bsdf(),
-            normals=mesh.vertex_normals,
-        )
-    for name, part in face.parts.items():
-        mesh = part.mesh
-        shapes["part_" + name.replace(".", "_")] = to_mitsuba(
-            name, mesh.vertices, mesh.faces, materials.part_bsdf(part.material),
-            normals=mesh.vertex_normals,
-        )
-    return shapes
+    return build_shapes(shape_specs(face, tears=tears, wetness=wetness, skin_model=skin_model,
+                                    wet=wet, tear_absorption=tear_absorption))
 
 
 def scene_dict(
-    camera: CameraPreset, rig: LightRig, settings: RenderSettings, shapes: dict
+    camera: CameraPreset, rig: LightRig, settings: RenderSettings, shapes: dict,
+    *, base_dir: Path | None = None,
 ) -> dict:
     """The whole scene dict: integrator, sensor, emitters and the given shapes."""
     scene = {
@@ -124,7 +177,7 @@ def scene_dict(
         "integrator": integrator_dict(settings),
         "sensor": sensor_dict(camera, settings),
     }
-    scene.update(light_dicts(rig))
+    scene.update(light_dicts(rig, base_dir=base_dir))
     scene.update(shapes)
     return scene
 

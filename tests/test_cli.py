@@ -9,7 +9,7 @@ import pytest
 from fxgen import __version__
 from fxgen.cli import build_parser, main
 
-SUBCOMMANDS = ["info", "face", "preview", "mesh"]
+SUBCOMMANDS = ["info", "face", "preview", "mesh", "render", "animate", "export-scene"]
 
 
 def test01_every_subcommand_has_help_and_version(capsys):

@@ -1,0 +1,210 @@
+"""Animations: frame sequences of a stimulus, updating the scene in place between frames.
+
+Update strategy (``mode="inplace"``, the default). The scene is loaded once. Each frame writes
+the skin's new vertex positions, normals and wetness, and each tear's new vertices, faces and
+normals, through ``mi.traverse(scene)`` (:func:`render.mesh_adapter.set_scene_geometry`) and one
+``params.update()``, which rebuilds the BVH and never recompiles the render kernel. Mitsuba 3.9.1
+accepts a *different* vertex and face count through these parameters (measured: a mesh grown
+from 162 to 642 vertices and back renders right), so a growing tear is updated in place too.
+Only when the *set* of tears changes (a tear appears, or a drop falls out of existence) is the
+scene rebuilt, with ``mi.load_dict``. ``mode="rebuild"`` rebuilds every frame (for comparison).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import resource
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fxgen.fileio import atomic_path
+
+log = logging.getLogger(__name__)
+
+MODES = ("inplace", "rebuild")
+
+
+def rss_mb() -> float:
+    """This process's resident set size now, in MiB (Linux ``/proc/self/statm``)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            pages = int(fh.read().split()[1])
+        return pages * resource.getpagesize() / 2**20
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+@dataclass
+class FrameStats:
+    """Per frame: animation time, seconds in geometry, scene update, ``mi.render``, writing."""
+
+    time: float
+    geometry_s: float
+    update_s: float
+    render_s: float
+    write_s: float
+    rebuilt: bool
+    rss_mb: float
+
+    @property
+    def total_s(self) -> float:
+        return self.geometry_s + self.update_s + self.render_s + self.write_s
+
+
+@dataclass
+class AnimationResult:
+    out_dir: Path
+    frames: list = field(default_factory=list)
+    stats: list = field(default_factory=list)
+    movie: Path | None = None
+    gif: Path | None = None
+    rebuilds: int = 0
+
+
+def frame_times(stim, frames: int | None = None, fps: float = 25.0) -> list[float]:
+    """The spec's times, or ``frames`` times at ``fps`` from its first time."""
+    if frames is None:
+        return [float(t) for t in stim.spec.times]
+    t0 = float(stim.spec.times[0])
+    return [t0 + i / fps for i in range(int(frames))]
+
+
+class InPlaceScene:
+    """A loaded scene whose meshes are updated in place from frame geometry."""
+
+    def __init__(self, stim, geo, *, with_tear: bool = True):
+        from render.scene import load_scene
+        from render.stimulus import stimulus_scene_dict
+
+        self.stim = stim
+        self.with_tear = with_tear
+        self.scene = load_scene(stimulus_scene_dict(stim, geo, with_tear=with_tear))
+        self.params = None
+        self.tear_names = self._names(geo)
+        self.has_wetness = bool(stim.tears)
+
+    def _names(self, geo):
+        return tuple(name for name, _ in geo.tears) if self.with_tear else ()
+
+    def update(self, geo) -> bool:
+        """Bring the scene to ``geo``; True if it had to be rebuilt (the set of tears changed)."""
+        import mitsuba as mi
+
+        from render.mesh_adapter import set_scene_geometry
+        from render.scene import tear_key
+
+        if self._names(geo) != self.tear_names:
+            self.__init__(self.stim, geo, with_tear=self.with_tear)
+            return True
+        if self.params is None:
+            self.params = mi.traverse(self.scene)
+        skin = geo.face.skin
+        attrs = {"vertex_wetness": np.clip(geo.wetness, 0, 1)} if (self.has_wetness and self.with_tear) else None
+        set_scene_geometry(self.params, "skin", skin.vertices, normals=skin.vertex_normals,
+                           attributes=attrs, update=False)
+        for name, mesh in (geo.tears if self.with_tear else ()):
+            set_scene_geometry(self.params, tear_key(name), mesh.vertices, mesh.faces,
+                               mesh.vertex_normals, update=False)
+        self.params.update()
+        return False
+
+
+def write_movie(frames: list[np.ndarray], path: Path, fps: float) -> Path | None:
+    """MP4 (H.264 via imageio-ffmpeg, if installed) or GIF (pillow), by ``path``'s suffix."""
+    import imageio.v2 as iio2
+    import imageio.v3 as iio
+
+    path = Path(path)
+    if path.suffix == ".gif":
+        with atomic_path(path) as tmp:
+            iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
+        return path
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        log.warning("imageio-ffmpeg is not installed: no %s (pip install imageio-ffmpeg)", path.name)
+        return None
+    with atomic_path(path) as tmp:
+        w = iio2.get_writer(str(tmp), format="FFMPEG", fps=fps, codec="libx264", quality=8,
+                            macro_block_size=2, pixelformat="yuv420p")
+        for f in frames:
+            w.append_data(f[..., :3])
+        w.close()
+    return path
+
+
+def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25.0,
+                     write_frames: bool = True, movie: bool = True, source=None,
+                     variant: str | None = None) -> AnimationResult:
+    """Render ``stim`` at ``times`` (default its own) into ``out_dir``.
+
+    Writes ``frames/frame_NNNN.png`` (display sRGB), ``animation.gif`` (and ``animation.mp4``
+    where imageio-ffmpeg is installed) and ``animation.json`` with per-frame timings and RSS.
+    ``source`` may be any object with ``at(time) -> FrameGeometry`` (default: the stimulus's).
+    """
+    from render import imageio
+    from render.scene import load_scene
+    from render.stimulus import GeometrySource, check_tears_outside_skin, render_image, stimulus_scene_dict
+    from render.variants import use_variant
+
+    if mode not in MODES:
+        from fxgen.errors import InputError
+
+        raise InputError(f"unknown animation mode {mode!r}; valid: {', '.join(MODES)}")
+    choice = use_variant(variant or stim.settings.variant)
+    settings = stim.settings
+    source = source or GeometrySource(stim)
+    times = [float(t) for t in (stim.spec.times if times is None else times)]
+    out_dir = Path(out_dir)
+    res = AnimationResult(out_dir)
+    pngs = []
+    live = None
+    for i, t in enumerate(times):
+        s0 = _time.perf_counter()
+        geo = source.at(t)
+        check_tears_outside_skin(geo.face, geo.tears)
+        s1 = _time.perf_counter()
+        if mode == "rebuild" or live is None:
+            if mode == "rebuild":
+                live = None
+                scene = load_scene(stimulus_scene_dict(stim, geo, with_tear=True))
+            else:
+                live = InPlaceScene(stim, geo)
+                scene = live.scene
+            rebuilt = True
+        else:
+            rebuilt = live.update(geo)
+            scene = live.scene
+        res.rebuilds += int(rebuilt)
+        s2 = _time.perf_counter()
+        img, render_s = render_image(scene, settings)
+        s3 = _time.perf_counter()
+        img = np.nan_to_num(img, nan=0.0, posinf=0.0, neginf=0.0)
+        srgb = imageio.encode_srgb(imageio.composite(img, settings.background),
+                                   exposure_ev=settings.exposure_ev)
+        if movie:
+            pngs.append(srgb)
+        if write_frames:
+            path = out_dir / "frames" / f"frame_{i:04d}.png"
+            imageio.write_png(path, imageio.composite(img, settings.background),
+                              exposure_ev=settings.exposure_ev, bits=settings.png_bits)
+            res.frames.append(path)
+        s4 = _time.perf_counter()
+        res.stats.append(FrameStats(t, s1 - s0, s2 - s1 - 0.0, render_s, s4 - s3,
+                                    rebuilt, rss_mb()))
+        del scene
+    if movie and pngs:
+        res.gif = write_movie(pngs, out_dir / "animation.gif", fps)
+        res.movie = write_movie(pngs, out_dir / "animation.mp4", fps)
+    info = {
+        "stimulus_id": stim.id, "variant": choice.variant, "mode": mode, "fps": fps,
+        "rebuilds": res.rebuilds, "spec": stim.full,
+        "frames": [{**s.__dict__, "total_s": s.total_s} for s in res.stats],
+    }
+    with atomic_path(out_dir / "animation.json") as tmp:
+        tmp.write_text(json.dumps(info, indent=1))
+    return res

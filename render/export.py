@@ -1,0 +1,172 @@
+"""Export a stimulus's scene as Mitsuba XML plus PLY meshes, for the ``mitsuba`` command line.
+
+The XML is written from the same scene dict that fxgen renders (:func:`render.scene.scene_dict`),
+with every mesh replaced by a ``ply`` shape whose file Mitsuba's own ``Mesh.write_ply`` wrote
+(positions, normals, faces and per-vertex attributes such as ``vertex_wetness``). An environment
+map is copied beside the XML. Every file is written whole or not at all.
+
+Mitsuba 3.9.1 ships no dict-to-XML writer (there is no ``mitsuba.python.xml``), so
+:func:`dict_to_xml` is ours: it covers the plugin types fxgen's scenes use.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from fxgen.fileio import atomic_path
+
+#: Plugin type -> XML tag, for the types fxgen's scene dicts contain.
+PLUGIN_TAGS: dict[str, str] = {
+    "scene": "scene",
+    **{t: "integrator" for t in ("path", "volpath", "direct", "aov", "volpathmis")},
+    **{t: "sensor" for t in ("perspective", "thinlens", "orthographic")},
+    **{t: "sampler" for t in ("independent", "stratified", "multijitter", "ldsampler")},
+    **{t: "film" for t in ("hdrfilm",)},
+    **{t: "rfilter" for t in ("box", "gaussian", "tent")},
+    **{t: "emitter" for t in ("area", "constant", "envmap", "point", "directional")},
+    **{t: "bsdf" for t in ("principled", "blendbsdf", "dielectric", "roughdielectric",
+                           "diffuse", "thindielectric", "conductor", "plastic", "twosided")},
+    **{t: "texture" for t in ("mesh_attribute", "bitmap", "checkerboard")},
+    **{t: "medium" for t in ("homogeneous",)},
+    **{t: "phase" for t in ("isotropic", "hg")},
+    **{t: "shape" for t in ("rectangle", "ply", "obj", "sphere", "disk", "serialized")},
+}
+
+
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
+def _matrix(value) -> str:
+    m = np.array(value.matrix, dtype=np.float64).reshape(4, 4)
+    return " ".join(_num(x) for x in m.ravel())
+
+
+def _element(name: str | None, value, indent: str, *, top: bool = False) -> list[str]:
+    """XML lines for one dict entry: a property ``name``, or at the scene level (``top``) an id."""
+    attr = f" name={quoteattr(name)}" if name is not None else ""
+    if isinstance(value, dict):
+        kind = value.get("type")
+        if kind == "rgb":
+            rgb = ", ".join(_num(v) for v in value["value"])
+            return [f"{indent}<rgb{attr} value={quoteattr(rgb)}/>"]
+        if kind not in PLUGIN_TAGS:
+            raise ValueError(f"cannot write plugin type {kind!r} as XML; known: {', '.join(PLUGIN_TAGS)}")
+        tag = PLUGIN_TAGS[kind]
+        # Children of the scene are named by id; nested objects by their property name.
+        if top and name is not None:
+            attr = f" id={quoteattr(name)}"
+        head = f"{indent}<{tag}" + (f' type="{kind}"' if tag != "scene" else ' version="3.0.0"') + f"{attr}>"
+        lines = [head]
+        for key, sub in value.items():
+            if key == "type":
+                continue
+            lines += _element(key, sub, indent + "    ", top=(tag == "scene"))
+        lines.append(f"{indent}</{tag}>")
+        return lines
+    if hasattr(value, "matrix"):
+        return [f"{indent}<transform{attr}>", f'{indent}    <matrix value="{_matrix(value)}"/>',
+                f"{indent}</transform>"]
+    if isinstance(value, bool):
+        return [f"{indent}<boolean{attr} value=\"{str(value).lower()}\"/>"]
+    if isinstance(value, (int, np.integer)):
+        return [f"{indent}<integer{attr} value=\"{int(value)}\"/>"]
+    if isinstance(value, (float, np.floating)):
+        return [f"{indent}<float{attr} value=\"{_num(value)}\"/>"]
+    if isinstance(value, str):
+        return [f"{indent}<string{attr} value={quoteattr(value)}/>"]
+    raise ValueError(f"cannot write {name!r} = {value!r} as XML")
+
+
+def dict_to_xml(scene: dict) -> str:
+    """A Mitsuba 3 XML document for a scene dict in the ``mi.load_dict`` convention.
+
+    Meshes must already be file shapes (``ply``): live ``mi.Mesh`` objects have no XML form.
+    """
+    if scene.get("type") != "scene":
+        raise ValueError("expected a dict of type 'scene'")
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + "\n".join(_element(None, scene, "")) + "\n"
+
+
+def export_scene_dict(scene: dict, shape_specs, out_dir) -> Path:
+    """Write ``scene`` (its meshes given as :class:`render.scene.ShapeSpec`) to ``out_dir``.
+
+    ``scene`` is a scene dict without meshes (as :func:`render.scene.scene_dict` gives for an
+    empty ``shapes``); each shape spec becomes ``meshes/<key>.ply`` plus a ``ply`` shape.
+    Returns the path of ``scene.xml``.
+    """
+    from render.scene import build_shapes
+
+    out_dir = Path(out_dir)
+    (out_dir / "meshes").mkdir(parents=True, exist_ok=True)
+    scene = dict(scene)
+    env = scene.get("environment")
+    if env is not None and env.get("type") == "envmap":
+        src = Path(env["filename"])
+        dst = out_dir / "textures" / src.name
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(dst) as tmp:
+            shutil.copyfile(src, tmp)
+        scene["environment"] = {**env, "filename": f"textures/{src.name}"}
+    meshes = build_shapes(shape_specs)
+    for spec in shape_specs:
+        rel = f"meshes/{spec.key}.ply"
+        with atomic_path(out_dir / rel) as tmp:
+            meshes[spec.key].write_ply(str(tmp))
+        shape = {"type": "ply", "filename": rel, "bsdf": spec.bsdf}
+        if spec.interior is not None:
+            shape["interior"] = spec.interior
+        scene[spec.key] = shape
+    path = out_dir / "scene.xml"
+    with atomic_path(path) as tmp:
+        tmp.write_text(dict_to_xml(scene), encoding="utf-8")
+    return path
+
+
+def export_stimulus(stim, out_dir, *, time: float | None = None, with_tear: bool = True,
+                    variant: str | None = None) -> Path:
+    """Export one image of a stimulus (its first time unless ``time``) as XML + PLY."""
+    from render.scene import scene_dict
+    from render.stimulus import GeometrySource, check_tears_outside_skin, frame_shape_specs
+    from render.variants import use_variant
+
+    use_variant(variant or stim.settings.variant)
+    t = stim.spec.times[0] if time is None else float(time)
+    geo = GeometrySource(stim).at(t)
+    check_tears_outside_skin(geo.face, geo.tears)
+    specs = frame_shape_specs(stim, geo, with_tear=with_tear)
+    scene = scene_dict(stim.camera, stim.lights, stim.settings, {}, base_dir=stim.base_dir)
+    return export_scene_dict(scene, specs, out_dir)
+
+
+def mitsuba_cli() -> list[str]:
+    """The command that runs Mitsuba's command-line renderer."""
+    exe = shutil.which("mitsuba")
+    if exe:
+        return [exe]
+    import sys
+
+    return [sys.executable, "-m", "mitsuba"]
+
+
+def render_with_cli(xml: Path, out_exr: Path, *, variant: str, spp: int | None = None,
+                    seed: int | None = None, threads: int | None = None, timeout: float = 600) -> float:
+    """Render ``xml`` with the ``mitsuba`` command line to ``out_exr``; the seconds it took."""
+    import time
+
+    cmd = [*mitsuba_cli(), "-m", variant, "-o", str(out_exr)]
+    if threads:
+        cmd += ["-t", str(threads)]
+    cmd.append(str(xml))
+    start = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False,
+                          cwd=Path(xml).parent)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"mitsuba failed ({done.returncode}): {done.stderr[-2000:] or done.stdout[-2000:]}")
+    return seconds

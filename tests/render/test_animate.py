@@ -1,0 +1,50 @@
+"""Animation: in-place updates equal rebuilt scenes, topology changes, flat memory, a GIF."""
+
+import numpy as np
+import trimesh
+
+from _stand_ins import CLOSE_CAMERA, drop, egg
+from render.animate import render_animation
+from render.stimulus import FrameGeometry, StimulusSpec, resolve
+
+
+class GrowingDrop:
+    """The egg breathing, and a drop on it that grows and changes mesh resolution at t = 0.5."""
+
+    def __init__(self, face):
+        self.face = face
+
+    def at(self, t):
+        v = self.face.skin.vertices * (1.0 + 0.01 * np.sin(3.0 * t))
+        face = self.face.with_skin_vertices(v)
+        r = 3.0 + 2.0 * t
+        mesh = trimesh.creation.icosphere(2 if t < 0.5 else 3, radius=r)
+        tear = trimesh.Trimesh(mesh.vertices + [0.0, 0.0, 91.5 + r], mesh.faces, process=False)
+        return FrameGeometry(t, face, [("drop", tear)], np.full(len(v), min(t, 1.0), np.float32))
+
+
+def test01_inplace_frames_equal_rebuilt_frames_and_memory_stays_flat(tmp_path, variant):
+    import imageio.v3 as iio
+
+    face = egg(4)
+    drop_path = tmp_path / "d.ply"
+    drop([0, 0, 95], 3.0).export(drop_path)
+    stim = resolve(StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": str(drop_path)},),
+                                camera=CLOSE_CAMERA, render={"resolution": [32, 32], "spp": 4}),
+                   face=face)
+    times = np.linspace(0.0, 1.0, 30)
+    src = GrowingDrop(face)
+    live = render_animation(stim, tmp_path / "inplace", times=times, source=src)
+    assert live.rebuilds == 1  # loaded once; the drop's vertex count changed in place
+    assert live.gif.is_file() and len(iio.imread(live.gif, index=None)) == 30
+    rss = [s.rss_mb for s in live.stats]
+    assert rss[-1] - rss[5] < 40.0, rss
+    picks = [0, 14, 15, 29]
+    again = render_animation(stim, tmp_path / "rebuild", times=times[picks], source=src,
+                             mode="rebuild", movie=False)
+    for k, i in enumerate(picks):
+        a = iio.imread(live.frames[i])
+        b = iio.imread(again.frames[k])
+        assert np.array_equal(a, b), i
+    # The drop grows: frames differ over time.
+    assert not np.array_equal(iio.imread(live.frames[0]), iio.imread(live.frames[29]))

@@ -1,0 +1,47 @@
+"""export-scene: Mitsuba XML + PLY that Mitsuba loads and its command line renders alike."""
+
+import numpy as np
+
+from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, write_mesh
+from render import imageio
+from render.export import export_stimulus, render_with_cli
+from render.stimulus import StimulusSpec, render_stimulus, resolve
+
+
+def _read_rgb(path):
+    import OpenEXR
+
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        ch = f.parts[0].channels
+        return np.stack([np.array(ch[c].pixels, np.float64) for c in "RGB"], -1)
+
+
+def test01_exported_scene_loads_and_renders_like_fxgen(tmp_path, variant):
+    import mitsuba as mi
+
+    face = egg(4)
+    path = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "drop.ply")
+    spec = StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": path},), expressions=(),
+                        camera=CLOSE_CAMERA, render={"resolution": [64, 64], "spp": 16})
+    stim = resolve(spec, face=face)
+    ours = render_stimulus(stim, tmp_path / "ours", pair=False).pairs[0].with_tear.exr
+    xml = export_stimulus(stim, tmp_path / "export")
+    assert (tmp_path / "export" / "meshes" / "skin.ply").is_file()
+    assert (tmp_path / "export" / "meshes" / "tear_drop.ply").is_file()
+    loaded = mi.load_file(str(xml))
+    assert {s.id() for s in loaded.shapes()} >= {"skin", "tear_drop"}
+    cli_exr = tmp_path / "cli.exr"
+    render_with_cli(xml, cli_exr, variant=variant)
+    a = np.stack([imageio.read_exr(ours)[0][c] for c in "RGB"], -1).astype(np.float64)
+    b = _read_rgb(cli_exr)
+    assert a.shape == b.shape == (64, 64, 3)
+    # Statistical agreement. Two independent renders of one scene differ by noise alone, so
+    # the difference of 8x8-pixel block means must be within 5 sigma of zero, with sigma
+    # estimated from the per-pixel differences in the block (sqrt(var / 64)); and the whole
+    # image means within 5 sigma likewise.
+    d = a - b
+    blocks = d.reshape(8, 8, 8, 8, 3).transpose(0, 2, 1, 3, 4).reshape(64, 64, 3)
+    mean = blocks.mean(axis=1)
+    sigma = blocks.std(axis=1, ddof=1) / np.sqrt(64) + 1e-6
+    assert np.all(np.abs(mean) < 5 * sigma + 1e-4)
+    assert np.all(np.abs(d.mean(axis=(0, 1))) < 5 * d.std(axis=(0, 1)) / np.sqrt(d.size / 3) + 1e-5)
