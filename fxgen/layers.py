@@ -981,12 +981,15 @@ class Deformer:
         rest_u, nrm_u, moved = self._buffers(out.dtype)
         if s.dtype != out.dtype:
             s = s.astype(out.dtype)
-        np.multiply(nrm_u, s[:, None], out=moved)
-        moved += rest_u
         if self._runs is not None:
+            # Runs of consecutive ids are written straight into ``out``: no scratch pass.
             for a, b, i, j in self._runs:
-                out[a:b] = moved[i:j]
+                dst = out[a:b]
+                np.multiply(nrm_u[i:j], s[i:j, None], out=dst)
+                dst += rest_u[i:j]
         else:
+            np.multiply(nrm_u, s[:, None], out=moved)
+            moved += rest_u
             out[self.vertex_ids] = moved
         return out
 
