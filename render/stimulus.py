@@ -398,73 +398,21 @@ def check_tears_outside_skin(face, tears, *, max_embed_mm: float = MAX_TEAR_EMBE
             )
 
 
-def skin_penetration(skin, points: np.ndarray, *, k: int = 8) -> np.ndarray:
-    """How far (mm) each point lies inside ``skin``: (n,) >= 0, 0 for points outside."""
-    from scipy.spatial import cKDTree
+def skin_penetration(skin, points: np.ndarray) -> np.ndarray:
+    """How far (mm) each point lies inside ``skin``: (n,) >= 0, 0 for points outside.
 
+    Exact: the closest point on the skin (:func:`fxgen.face.loading.closest_points_on_surface`,
+    whatever the mix of triangle sizes) and the side of that triangle's plane the point is on.
+    """
+    from fxgen.face.loading import closest_points_on_surface
+
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    closest, dist, tri = closest_points_on_surface(skin, points)
     verts = np.asarray(skin.vertices, np.float64)
-    tris = np.asarray(skin.faces, np.int64)
-    tree = getattr(skin, "_fxgen_kdtree", None)
-    if tree is None:
-        tree = cKDTree(verts)
-    _, near = tree.query(points, k=min(k, len(verts)))
-    near = np.atleast_2d(near)
-    vf = np.asarray(skin.vertex_faces)  # (nv, max valence), -1 padded
-    cand = vf[near].reshape(len(points), -1)  # (n, k * valence)
-    valid = cand >= 0
-    cand = np.where(valid, cand, 0)
-    a, b, c = (verts[tris[cand, j]] for j in range(3))
-    p = points[:, None, :]
-    q = _closest_on_triangles(p, a, b, c)
-    d = np.linalg.norm(p - q, axis=-1)
-    d = np.where(valid, d, np.inf)
-    best = np.argmin(d, axis=1)
-    rows = np.arange(len(points))
-    fn = np.cross(b - a, c - a)[rows, best]
-    fn /= np.maximum(np.linalg.norm(fn, axis=-1, keepdims=True), 1e-30)
-    sign = np.einsum("ij,ij->i", points - q[rows, best], fn)
-    return np.where(sign < 0, d[rows, best], 0.0)
-
-
-def _closest_on_triangles(p, a, b, c):
-    """Closest points on triangles (a, b, c) to p (Ericson, Real-Time Collision Detection 5.1.5)."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1 = np.einsum("...i,...i", ab, ap)
-    d2 = np.einsum("...i,...i", ac, ap)
-    bp = p - b
-    d3 = np.einsum("...i,...i", ab, bp)
-    d4 = np.einsum("...i,...i", ac, bp)
-    cp = p - c
-    d5 = np.einsum("...i,...i", ab, cp)
-    d6 = np.einsum("...i,...i", ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    denom = va + vb + vc
-    denom = np.where(np.abs(denom) < 1e-30, 1e-30, denom)
-    v = vb / denom
-    w = vc / denom
-    out = a + ab * v[..., None] + ac * w[..., None]  # interior
-    # Edge regions.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_ab = np.clip(d1 / (d1 - d3), 0, 1)
-        t_ac = np.clip(d2 / (d2 - d6), 0, 1)
-        t_bc = np.clip((d4 - d3) / ((d4 - d3) + (d5 - d6)), 0, 1)
-    e_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-    e_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-    e_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
-    out = np.where(e_ab[..., None], a + ab * np.nan_to_num(t_ab)[..., None], out)
-    out = np.where(e_ac[..., None], a + ac * np.nan_to_num(t_ac)[..., None], out)
-    out = np.where(e_bc[..., None], b + (c - b) * np.nan_to_num(t_bc)[..., None], out)
-    # Vertex regions.
-    out = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, out)
-    out = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, out)
-    out = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, out)
-    return out
-
-
-# --- scenes and rendering ---------------------------------------------------------------------
-
+    a, b, c = (verts[np.asarray(skin.faces)[tri, j]] for j in range(3))
+    normal = np.cross(b - a, c - a)
+    side = np.einsum("ij,ij->i", points - closest, normal)
+    return np.where(side < 0, dist, 0.0)
 
 def frame_shape_specs(stim: Stimulus, geo: FrameGeometry, *, with_tear: bool):
     """The shape specs of one image: the tear and its wetness only ``with_tear``.

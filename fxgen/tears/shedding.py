@@ -9,18 +9,29 @@ positions, so the tear follows a deforming face):
    or a user's polyline of landmark names / points snapped onto the skin. The skin triangles that
    come within the tear's half-width of the covered part of the path are copied (never the face
    mesh itself) and split by midpoint subdivision until every edge is at most ``edge_mm`` (each
-   pass halves every longer edge in all triangles that share it, so the copy stays conforming); the copy is then cut exactly along the tear's outline, the set of
-   skin points within ``width_mm / 2`` of the covered path (a rounded capsule: rounded at the start
-   and at the front). That is the base surface; it lies on the skin.
+   pass halves every longer edge in all triangles that share it, so the copy stays conforming;
+   the target is ``edge_mm`` or :func:`subdivision_edge`, about an eighth of the width, whichever
+   is smaller, so the rounded cross-section is resolved); the copy is then cut exactly along the tear's outline, the
+   set of skin points within the local half-width :func:`half_width` of the covered path: the
+   mean ``width_mm / 2`` modulated along the arc length by seeded smooth 1-d noise (relative
+   amplitude ``width_variation``, a bulge to the next about ``width_wavelength_mm``), so the
+   track pinches and bulges as skin roughness holds the water; rounded at the start and at the
+   front, where the head keeps the mean width. That is the base surface; it lies on the skin.
 2. **Shell.** The bottom surface is the base moved ``embed_depth_mm`` *into* the skin along its
    vertex normals (stretched by 1 / cos of the angle to the vertex's faces, so it is at least
-   that deep below each of them where the skin bends); the top surface is the base moved out by the film thickness; side walls join
-   their outlines. Bottom inside and top outside the skin, the walls cross it: water touches the
+   that deep below each of them where the skin bends); the top surface is the base moved out by
+   the film's height, a rounded rivulet cross-section (:func:`cross_profile`)
+   ``h(d) = h_edge + (thickness_mm - h_edge) (1 - (d / half_width)^2)^p`` (``d`` the distance
+   from the centre line, ``p = profile_power``, default 1: the shallow circular-arc cap of water
+   meeting the skin at a small contact angle, about 25 degrees at the defaults), so the film is
+   ``thickness_mm`` along its centre line and ``edge_height_mm`` at the outline; short side
+   walls join the outlines. Bottom inside and top outside the skin, the walls cross it: water touches the
    skin with no air gap, so a ray that enters the water meets skin before any water-to-air
    interface under the film (the renderer's ray offset, ~0.01 mm, is well below the default
    0.05 mm embedding).
-3. **Head.** The front end is a bead: the thickness rises smoothly to ``head_factor`` times the
-   film thickness, with a C1 dome ``(1 - r^2)^(3/2)`` over an elliptic footprint whose front half
+3. **Head.** The front end is a bead: the centre-line height rises smoothly to ``head_factor``
+   times ``thickness_mm`` (the dome ``thickness_mm (head_factor - 1)`` is added to the
+   cross-section), with a C1 dome ``(1 - r^2)^(3/2)`` over an elliptic footprint whose front half
    is the outline's rounded front (radius ``width/2``) and whose back half reaches
    ``head_length_mm`` up the path. The paper extrudes the front and smooths it; the dome is that
    result in closed form (smooth by construction, no MLS needed there).
@@ -28,15 +39,15 @@ positions, so the tear follows a deforming face):
    ``bump_height_mm``; the raises are smoothed by moving least squares (:mod:`fxgen.mls`, degree
    ``mls_degree``, ``eps = bump_radius_mm``, over the path's 2-d coordinates: arc length and signed
    lateral offset), and what the smoothed field would lower below zero is clamped to zero (a
-   degree >= 1 fit of spikes can undershoot next to them), so the top never dips below the film
-   thickness: the paper's "vertices cannot go down". Which vertices rise is a hash of the seed and
+   degree >= 1 fit of spikes can undershoot next to them), so the top never dips below the
+   cross-section: the paper's "vertices cannot go down". Which vertices rise is a hash of the seed and
    of the vertex's place on the skin (skin vertex ids and lattice weights of the subdivision), not
    of its index: with the same spec and seed the same points of skin get the same bump in every
    frame, however the tear has grown or the face has moved.
 5. **Growth.** The shell covers the path's arc length ``[0, h]``, ``h = s + c t`` (the timing's
    ``s``, ``c`` and paper ``t``), clipped to the path's length.
 
-The skin's wetness (for the renderer's wet-skin look) is 1 on the tear's outline and falls to 0
+The skin's wetness (for the renderer's wet-skin look) is 1 inside the tear's outline and falls to 0
 over ``wet_fade_mm`` beyond it, with a smoothstep; since the film stays on the whole covered
 path (step 5), nothing behind the head dries: there is no time constant.
 """
@@ -60,6 +71,10 @@ from fxgen.tears.spec import TearSpec
 
 __all__ = [
     "PATH_STEP_MM",
+    "cross_profile",
+    "half_width",
+    "subdivision_edge",
+    "width_noise",
     "SNAP_TOLERANCE_MM",
     "ShedResult",
     "TearPath",
@@ -530,6 +545,76 @@ def _smoothstep(e0, e1, x):
     return t * t * (3.0 - 2.0 * t)
 
 
+def _value_noise(x: np.ndarray, spacing: float, seed: int, stream: int) -> np.ndarray:
+    """Smooth 1-d value noise in [-1, 1]: seeded knot values every ``spacing``, C1 between."""
+    t = x / spacing
+    k = np.floor(t).astype(np.int64)
+    f = t - k
+    knots = np.arange(k.min(), k.max() + 2, dtype=np.int64)
+    vals = 2.0 * _hash_uniform(knots[:, None], seed, stream) - 1.0
+    i = k - knots[0]
+    w = f * f * (3.0 - 2.0 * f)
+    return vals[i] + w * (vals[i + 1] - vals[i])
+
+
+#: Second octave of the width noise: its wavelength (fraction of the first) and amplitude.
+_OCTAVE2_SCALE: float = 0.43
+_OCTAVE2_AMP: float = 0.5
+
+
+def width_noise(spec: TearSpec, sigma: np.ndarray) -> np.ndarray:
+    """The seeded smooth noise n(sigma) in [-1, 1] that modulates the half-width along the path.
+
+    Two octaves of value noise over arc length: knots every ``width_wavelength_mm / 2`` (a bulge
+    to the next is about a wavelength) and a weaker one at 0.43 times that spacing.
+    """
+    x = np.asarray(sigma, dtype=np.float64)
+    if x.size == 0:
+        return np.zeros(0)
+    sp = spec.width_wavelength_mm / 2
+    n = _value_noise(x, sp, spec.seed, 3) + _OCTAVE2_AMP * _value_noise(x, sp * _OCTAVE2_SCALE, spec.seed, 4)
+    return n / (1.0 + _OCTAVE2_AMP)
+
+
+def half_width(spec: TearSpec, sigma: np.ndarray, h: float) -> np.ndarray:
+    """Local half-width (mm) of a tear covering the path's first ``h`` mm, at arc length ``sigma``.
+
+    ``w0 (1 + A n(sigma_c) fade(sigma_c))`` with ``w0 = width_mm / 2``, ``A = width_variation``,
+    ``sigma_c`` = sigma clipped to ``[0, h]`` (so the outline's ends stay round) and ``fade``
+    rising with a smoothstep from 0 at the front to 1 at ``head_length_mm + w0`` behind it: the
+    head bead keeps the mean width (its dome is laid out on it), the track behind it pinches and
+    bulges, and a point of skin far enough behind the front keeps its width as the tear grows.
+    Always within ``w0 (1 +- A)``.
+    """
+    w0 = spec.width_mm / 2
+    sc = np.clip(np.asarray(sigma, dtype=np.float64), 0.0, max(h, 0.0))
+    if spec.width_variation <= 0:
+        return np.full(sc.shape, w0)
+    fade = _smoothstep(0.0, spec.head_length_mm + w0, h - sc)
+    return w0 * (1.0 + spec.width_variation * width_noise(spec, sc) * fade)
+
+
+def cross_profile(spec: TearSpec, u: np.ndarray) -> np.ndarray:
+    """Film height (mm) at relative distance ``u = d / half_width`` from the centre line.
+
+    ``h_edge + (thickness_mm - h_edge) (1 - u^2)^p`` (``u`` clipped to [0, 1]): ``thickness_mm``
+    on the centre line, falling smoothly to ``edge_height_mm`` at the outline.
+    """
+    uu = np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
+    he = spec.edge_height_mm
+    return he + (spec.thickness_mm - he) * (1.0 - uu * uu) ** spec.profile_power
+
+
+def subdivision_edge(spec: TearSpec) -> float:
+    """The base surface's target edge length: ``edge_mm`` or ``width_mm (1 - width_variation / 2) / 8``.
+
+    At most an eighth of the mean width, and of the width half way to the narrowest pinch, so
+    the rounded cross-section gets 8 or more edges across (halving leaves edges between half and
+    all of the target), at a cost that keeps a frame on the head near a second.
+    """
+    return min(spec.edge_mm, spec.width_mm * (1.0 - 0.5 * spec.width_variation) / 8.0)
+
+
 def _bead(sigma, lateral, h, half_width, head_length):
     """The head's dome in [0, 1]: (1 - r^2)^(3/2) over an ellipse centred at arc length h."""
     along = np.where(sigma >= h, half_width, head_length)
@@ -567,20 +652,20 @@ def _check_closed(faces: np.ndarray) -> None:
 def shed_wetness(face: Face, spec: TearSpec, path: TearPath, h: float) -> np.ndarray:
     """Per-skin-vertex wetness (n_skin,) float32 of a tear covering the path's first ``h`` mm.
 
-    1 within ``width_mm / 2`` of the covered path (where the tear is, and has been: the film
+    1 within the local half-width (:func:`half_width`) of the covered path (where the tear is, and has been: the film
     stays), falling with a smoothstep to 0 at ``wet_fade_mm`` beyond; 0 elsewhere.
     """
     verts = np.asarray(face.skin.vertices, dtype=np.float64)
     out = np.zeros(len(verts), dtype=np.float32)
-    hw = spec.width_mm / 2
     pts, nrm, cum = _truncate(path, h)
-    reach = hw + spec.wet_fade_mm
+    reach = spec.width_mm / 2 * (1.0 + spec.width_variation) + spec.wet_fade_mm
     near = np.flatnonzero(
         np.all((verts >= pts.min(axis=0) - reach) & (verts <= pts.max(axis=0) + reach), axis=1)
     )
     if len(near):
-        dist, _, _ = _polyline_coords(verts[near], pts, nrm, cum)
-        out[near] = (1.0 - _smoothstep(hw, reach, dist)).astype(np.float32)
+        dist, sigma, _ = _polyline_coords(verts[near], pts, nrm, cum)
+        hw = half_width(spec, sigma, h)
+        out[near] = (1.0 - _smoothstep(hw, hw + spec.wet_fade_mm, dist)).astype(np.float32)
     return out
 
 
@@ -618,30 +703,32 @@ def _shedding_tear(face: Face, spec: TearSpec, time: float, *, smooth: bool = Tr
     if not spec.timing.active(time):
         return ShedResult(_empty_mesh(), 0.0, path.points, path.length, np.zeros(n_skin, np.float32))
     h = float(np.clip(spec.timing.covered_length(time), 0.0, path.length))
-    hw = spec.width_mm / 2
+    hw = spec.width_mm / 2  # mean half-width (the head bead's)
+    hw_max = hw * (1.0 + spec.width_variation)
+    edge = subdivision_edge(spec)
     pts, nrm, cum = _truncate(path, h)
 
     # Step 1: extract the skin faces near the covered path, subdivide, cut along the outline.
     verts = np.asarray(face.skin.vertices, dtype=np.float64)
     faces = np.asarray(face.skin.faces, dtype=np.int64)
-    box = crop_faces(verts, faces, pts.min(axis=0) - hw - 20.0, pts.max(axis=0) + hw + 20.0)
+    box = crop_faces(verts, faces, pts.min(axis=0) - hw_max - 20.0, pts.max(axis=0) + hw_max + 20.0)
     tri = verts[faces[box]]
     cen = tri.mean(axis=1)
     rad = np.linalg.norm(tri - cen[:, None], axis=2).max(axis=1)
     dcen, _, _ = _polyline_coords(cen, pts, nrm, cum)
-    sel = box[dcen <= hw + rad + 1e-6]
+    sel = box[dcen <= hw_max + rad + 1e-6]
     if len(sel) == 0:
         raise InputError("path: no skin under the tear's path (it leaves the face)")
-    sv, sf, keys = _subdivide(verts, faces[sel], spec.edge_mm)
+    sv, sf, keys = _subdivide(verts, faces[sel], edge)
 
     # Step 4 (data): which points of skin rise, by hash of their identity on the skin.
     chosen = _hash_uniform(keys, spec.seed, 1) < spec.roughness
     amount = spec.bump_height_mm * (0.5 + 0.5 * _hash_uniform(keys, spec.seed, 2))
     raise_ = np.where(chosen, amount, 0.0)
 
-    dist, _, _ = _polyline_coords(sv, pts, nrm, cum)
-    field = dist - hw
-    delta = 0.1 * spec.edge_mm  # a tenth of the target edge
+    dist, sig, _ = _polyline_coords(sv, pts, nrm, cum)
+    field = dist - half_width(spec, sig, h)
+    delta = 0.1 * edge  # a tenth of the target edge
     field = np.where(np.abs(field) < delta, -delta, field)  # no slivers: outline moves <= delta
     bv, bf, battr = _clip(sv, sf, field, raise_[:, None])
     bv, bf, battr = _compact(bv, bf, battr)
@@ -651,9 +738,9 @@ def _shedding_tear(face: Face, spec: TearSpec, time: float, *, smooth: bool = Tr
 
     # Step 2-3: thickness profile with the head bead.
     normals = vertex_normals(bv, bf)
-    _, sigma, lateral = _polyline_coords(bv, pts, nrm, cum)
-    base_height = spec.thickness_mm * (
-        1.0 + (spec.head_factor - 1.0) * _bead(sigma, lateral, h, hw, spec.head_length_mm)
+    dist, sigma, lateral = _polyline_coords(bv, pts, nrm, cum)
+    base_height = cross_profile(spec, dist / half_width(spec, sigma, h)) + (
+        spec.thickness_mm * (spec.head_factor - 1.0) * _bead(sigma, lateral, h, hw, spec.head_length_mm)
     )
     # Step 4: smooth the raises by MLS over the path's 2-d coordinates; never lower.
     if not smooth:  # for tests: the raw raises, before MLS

@@ -137,9 +137,22 @@ class TearSpec(_Model):
         ``eye_inner_corner_{side}``, nudged toward ``nasolabial_{side}``.
     timing : Timing
     thickness_mm : float
-        Film thickness of a shedding tear, 0.02 to 2 mm.
+        A shedding tear's film height above the skin along its centre line, 0.02 to 2 mm (the
+        cross-section is a rounded cap, see ``profile_power``).
+    edge_height_mm : float
+        The film's height at its outline, where it meets the skin (>= 0.02 mm, at most
+        ``thickness_mm``): short side walls keep the shell closed and its top outside the skin.
+    profile_power : float
+        Exponent ``p`` of the cross-section ``h(d) = h_edge + (thickness - h_edge) (1 -
+        (d / half_width)^2)^p``: 1 is a parabola (the small-contact-angle limit of a circular
+        arc), 0.5 a half-ellipse (steep rim).
     width_mm : float
-        Rivulet width (twice the half-width around the path).
+        Mean rivulet width (twice the mean half-width around the path).
+    width_variation : float
+        Relative amplitude (0..0.6) of the half-width's smooth variation along the path: the
+        half-width stays within ``(1 +- width_variation) * width_mm / 2``.
+    width_wavelength_mm : float
+        Typical distance between a bulge and the next along the path.
     head_factor : float
         The head bead's peak thickness, as a multiple of ``thickness_mm`` (>= 1).
     head_length_mm : float
@@ -155,7 +168,9 @@ class TearSpec(_Model):
     embed_depth_mm : float
         How deep the tear's bottom surface lies inside the skin.
     edge_mm : float
-        Target edge length of the subdivided base surface.
+        Target edge length of the subdivided base surface (the subdivision uses at most
+        ``width_mm * (1 - width_variation / 2) / 8``, about an eighth of the width, so the rounded
+        cross-section is resolved).
     path_length_mm : float
         Longest traced path.
     nudge : float
@@ -175,8 +190,12 @@ class TearSpec(_Model):
     description: str = ""
     path: list[Union[str, Vec3]] | None = None
     timing: Timing = Timing()
-    thickness_mm: float = Field(default=0.2, ge=0.02, le=2.0)
+    thickness_mm: float = Field(default=0.25, ge=0.02, le=2.0)
+    edge_height_mm: float = Field(default=0.03, ge=0.02, le=2.0)
+    profile_power: float = Field(default=1.0, ge=0.25, le=2.0)
     width_mm: float = Field(default=2.0, gt=0.0, le=20.0)
+    width_variation: float = Field(default=0.25, ge=0.0, le=0.6)
+    width_wavelength_mm: float = Field(default=7.0, gt=0.0, le=100.0)
     head_factor: float = Field(default=2.5, ge=1.0, le=10.0)
     head_length_mm: float = Field(default=2.5, gt=0.0)
     roughness: float = Field(default=0.05, ge=0.0, le=1.0)
@@ -207,6 +226,11 @@ class TearSpec(_Model):
         if self.kind == "drip" and self.timing.t0 <= 0:
             raise ValueError(
                 "timing.t0 must be > 0 for a drip (the teardrop formula divides by t)"
+            )
+        if self.kind == "shed" and self.edge_height_mm > self.thickness_mm:
+            raise ValueError(
+                f"edge_height_mm ({self.edge_height_mm}) must not exceed thickness_mm "
+                f"({self.thickness_mm}): the film is thickest along its centre line"
             )
         if self.path is not None and len(self.path) < 2:
             raise ValueError("path: needs at least two points or landmark names")

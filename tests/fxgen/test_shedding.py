@@ -10,7 +10,15 @@ from _tear_faces import ellipsoid_head
 from fxgen.errors import InputError, MissingLandmarkError
 from fxgen.tears import shedding_tear, skin_wetness, tear_meshes, tear_path
 from fxgen.tears._surface import SkinPatch, ray_triangle_hits, vertex_normals
-from fxgen.tears.shedding import _polyline_coords, _shedding_tear, _truncate
+from fxgen.tears.shedding import (
+    _polyline_coords,
+    _shedding_tear,
+    _truncate,
+    cross_profile,
+    half_width,
+    subdivision_edge,
+    width_noise,
+)
 from fxgen.tears.spec import TearSpec, tear_from_dict
 
 #: Signed distances of shell vertices match their targets to this, mm (flat skin triangles,
@@ -63,10 +71,105 @@ def test02_bottom_inside_top_outside(head, frames):
         sd = skin.signed_distance(r.mesh.vertices)
         nb = r.n_base
         np.testing.assert_allclose(sd[:nb], -SPEC.embed_depth_mm, atol=SD_TOL)
-        assert sd[nb:].min() >= SPEC.thickness_mm - SD_TOL
+        assert sd[nb:].min() >= SPEC.edge_height_mm - SD_TOL  # outside everywhere, by h_edge
         peak = SPEC.thickness_mm * SPEC.head_factor + SPEC.bump_height_mm
         assert sd[nb:].max() <= peak + SD_TOL
         assert sd[nb:].max() >= SPEC.thickness_mm * SPEC.head_factor - 0.05  # the head bead
+
+
+def _profile_data(face, skin, spec, time):
+    """Signed heights of the top vertices and their relative distance u from the centre line."""
+    r = shedding_tear(face, spec, time)
+    nb = r.n_base
+    base, _, _, _ = skin.closest(r.mesh.vertices[:nb])  # the bottom's foot on the skin
+    path = tear_path(face, spec)
+    pts, nrm, cum = _truncate(path, r.covered_length_mm)
+    dist, sigma, _ = _polyline_coords(base, pts, nrm, cum)
+    u = dist / half_width(spec, sigma, r.covered_length_mm)
+    return r, skin.signed_distance(r.mesh.vertices[nb:]), u, sigma
+
+
+def test02b_cross_section_profile(head):
+    """Away from the head, the top's height over the skin is the rounded cap h(d) of the spec."""
+    face, skin = head
+    spec = SPEC.model_copy(update={"roughness": 0.0})
+    r, sd, u, sigma = _profile_data(face, skin, spec, 1.2)
+    body = (sigma > 0.5) & (sigma < r.covered_length_mm - spec.head_length_mm - spec.width_mm)
+    assert body.sum() > 500
+    want = spec.edge_height_mm + (spec.thickness_mm - spec.edge_height_mm) * (
+        1.0 - np.clip(u, 0, 1) ** 2
+    ) ** spec.profile_power
+    np.testing.assert_allclose(sd[body], want[body], atol=0.01)
+    np.testing.assert_allclose(cross_profile(spec, u[body]), want[body], atol=1e-12)
+    # thickest along the centre line, thin at the outline: a meniscus, not a flat belt
+    centre, rim = body & (u < 0.1), body & (u > 0.97)
+    assert centre.sum() > 20 and rim.sum() > 20
+    assert np.all(np.abs(sd[centre] - spec.thickness_mm) < 0.01 + 0.02 * spec.thickness_mm)
+    assert np.all(sd[rim] < spec.edge_height_mm + 0.05)
+    assert sd[body].min() >= spec.edge_height_mm - SD_TOL
+    # the cross-width resolution resolves the profile: several vertices per half-width
+    assert subdivision_edge(spec) <= spec.width_mm / 8 + 1e-12
+    for lo in np.arange(0.0, 1.0, 0.125):
+        assert (body & (u >= lo) & (u < lo + 0.125)).sum() > 20
+    # other exponents and edge heights follow too
+    flat = spec.model_copy(update={"profile_power": 0.5, "edge_height_mm": 0.05, "thickness_mm": 0.4})
+    r, sd, u, sigma = _profile_data(face, skin, flat, 1.2)
+    body = (sigma > 0.5) & (sigma < r.covered_length_mm - flat.head_length_mm - flat.width_mm)
+    np.testing.assert_allclose(sd[body], cross_profile(flat, u[body]), atol=0.015)
+    assert sd.min() >= 0.05 - SD_TOL
+
+
+def test02c_width_varies_along_the_path(head):
+    face, _ = head
+    spec = SPEC.model_copy(update={"roughness": 0.0})
+    path = tear_path(face, spec)
+    r = shedding_tear(face, spec, 1.2)
+    h = r.covered_length_mm
+    w0, a = spec.width_mm / 2, spec.width_variation
+    s = np.linspace(0.0, h, 2000)
+    hw = half_width(spec, s, h)
+    assert hw.min() >= w0 * (1 - a) - 1e-12 and hw.max() <= w0 * (1 + a) + 1e-12
+    behind = s < h - spec.head_length_mm - w0
+    assert hw[behind].max() - hw[behind].min() > 0.8 * a * w0  # it really pinches and bulges
+    assert np.all(np.abs(np.diff(hw) / np.diff(s)) < 4 * a * w0 / spec.width_wavelength_mm * 3)  # smoothly
+    np.testing.assert_allclose(half_width(spec, [h, h + 3.0], h), w0)  # the head keeps the mean width
+    n = width_noise(spec, np.linspace(0, 200, 5000))
+    assert n.min() >= -1 and n.max() <= 1 and n.max() - n.min() > 1.2
+    # the outline follows the half-width: the base's lateral extent per slice of arc length
+    pts, nrm, cum = _truncate(path, h)
+    base = r.mesh.vertices[: r.n_base]
+    _, sigma, lateral = _polyline_coords(base, pts, nrm, cum)
+    edges = np.arange(0.5, h - spec.head_length_mm - w0, 0.5)
+    got = np.array([np.abs(lateral[(sigma >= e) & (sigma < e + 0.5)]).max() for e in edges])
+    want = np.array([half_width(spec, np.linspace(e, e + 0.5, 20), h).max() for e in edges])
+    np.testing.assert_allclose(got, want, atol=0.1)
+    assert got.max() - got.min() > 0.5 * a * w0
+    # a different seed gives a different outline; no variation gives the constant width
+    other = half_width(spec.model_copy(update={"seed": 4}), s, h)
+    assert np.abs(other - hw)[behind].max() > 0.2 * a * w0
+    np.testing.assert_allclose(half_width(spec.model_copy(update={"width_variation": 0.0}), s, h), w0)
+    # a point of skin well behind the front keeps its width as the tear grows
+    np.testing.assert_allclose(half_width(spec, s[behind], h), half_width(spec, s[behind], h + 10.0))
+
+
+def test02d_edge_height(head):
+    face, skin = head
+    for he in (0.02, 0.08):
+        spec = SPEC.model_copy(update={"edge_height_mm": he})
+        r = shedding_tear(face, spec, 0.8)
+        nb = r.n_base
+        sd = skin.signed_distance(r.mesh.vertices[nb:])
+        assert sd.min() >= he - SD_TOL
+        # the outline's top vertices (on the side walls) stand h_edge above the skin
+        e = r.mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        e = e[(e >= nb).all(axis=1) == False]  # noqa: E712
+        walls = np.unique(e[(e >= nb).any(axis=1)].max(axis=1)) - nb
+        assert len(walls) > 50
+        np.testing.assert_allclose(np.median(sd[walls]), he, atol=0.01)
+    with pytest.raises(InputError, match="edge_height_mm"):
+        tear_from_dict({"kind": "shed", "edge_height_mm": 0.01})
+    with pytest.raises(InputError, match="edge_height_mm"):
+        tear_from_dict({"kind": "shed", "thickness_mm": 0.1, "edge_height_mm": 0.2})
 
 
 def test03_no_air_gap_under_the_film(head, frames):
@@ -99,9 +202,10 @@ def test04_covered_length_grows_as_s_plus_ct(head, frames):
         pts, nrm, cum = _truncate(path, path.length)
         _, sigma, lateral = _polyline_coords(base, pts, nrm, cum)
         # the outline: the capsule of half-width hw around the path's first h mm
-        assert sigma.max() == pytest.approx(h + hw, abs=0.1)
-        assert sigma.min() == pytest.approx(-hw, abs=0.1)
-        assert np.abs(lateral).max() == pytest.approx(hw, abs=0.1)
+        assert sigma.max() == pytest.approx(h + hw, abs=0.1)  # the head keeps the mean width
+        assert sigma.min() == pytest.approx(-float(half_width(SPEC, 0.0, h)), abs=0.1)
+        a = SPEC.width_variation
+        assert hw * (1 - a) - 0.1 < np.abs(lateral).max() <= hw * (1 + a) + 0.1
     late = shedding_tear(face, SPEC, 2.5)  # s + c t = 40.5 mm > the 30 mm path
     assert late.covered_length_mm == pytest.approx(path.length)  # clipped at the end
     assert np.all(np.diff([r.mesh.volume for r in frames]) > 0)
@@ -130,9 +234,14 @@ def test06_seed(head):
     face, _ = head
     a = shedding_tear(face, SPEC, 0.6).mesh
     b = shedding_tear(face, SPEC, 0.6).mesh
-    c = shedding_tear(face, SPEC.model_copy(update={"seed": 4}), 0.6).mesh
     np.testing.assert_array_equal(a.vertices, b.vertices)
     np.testing.assert_array_equal(a.faces, b.faces)
+    c = shedding_tear(face, SPEC.model_copy(update={"seed": 4}), 0.6).mesh
+    assert len(a.vertices) != len(c.vertices) or np.abs(a.vertices - c.vertices).max() > 1e-3  # outline
+    # with a constant width, a seed moves only the bumps: same base, different top
+    still = SPEC.model_copy(update={"width_variation": 0.0})
+    a = shedding_tear(face, still, 0.6).mesh
+    c = shedding_tear(face, still.model_copy(update={"seed": 4}), 0.6).mesh
     assert len(a.vertices) == len(c.vertices)
     nb = len(a.vertices) // 2
     np.testing.assert_array_equal(a.vertices[:nb], c.vertices[:nb])
@@ -163,7 +272,7 @@ def test08_follows_a_deformed_face(head):
     r = shedding_tear(moved, SPEC, 1.2)
     sd = skin2.signed_distance(r.mesh.vertices)
     np.testing.assert_allclose(sd[: r.n_base], -SPEC.embed_depth_mm, atol=SD_TOL)
-    assert sd[r.n_base :].min() >= SPEC.thickness_mm - SD_TOL
+    assert sd[r.n_base :].min() >= SPEC.edge_height_mm - SD_TOL
     near = np.linalg.norm(r.mesh.vertices - centre, axis=1) < 2.0
     assert near.any()
     _, d_before, _, _ = SkinPatch(face.skin.vertices, face.skin.faces).closest(r.mesh.vertices[near])
@@ -178,8 +287,8 @@ def test09_wetness(head, frames):
     assert w.min() >= 0 and w.max() <= 1
     path = tear_path(face, SPEC)
     pts, nrm, cum = _truncate(path, r.covered_length_mm)
-    dist, _, _ = _polyline_coords(np.asarray(face.skin.vertices), pts, nrm, cum)
-    hw = SPEC.width_mm / 2
+    dist, sigma, _ = _polyline_coords(np.asarray(face.skin.vertices), pts, nrm, cum)
+    hw = half_width(SPEC, sigma, r.covered_length_mm)  # the outline's local half-width
     assert (dist < hw).sum() > 5 and np.all(w[dist < hw] == 1)
     assert np.all(w[dist > hw + SPEC.wet_fade_mm] == 0)
     np.testing.assert_array_equal(skin_wetness(face, [SPEC], TIMES[1]), w)
