@@ -100,3 +100,21 @@ def test10_face_export_loads_back_with_its_landmarks(tmp_path, ext, capsys):
     assert np.allclose(back.skin.vertices, head.skin.vertices, atol=1e-3)  # float32 in GLB/PLY
     for name, point in head.landmarks.items():
         assert np.linalg.norm(back.landmarks[name] - point) < 1e-3
+
+
+def test11_bad_landmarks_file_exit_2_nothing_written(tmp_path, capsys):
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=9.0)  # a head in cm
+    path = tmp_path / "head.ply"
+    mesh.export(path)
+    lm = tmp_path / "lm.json"
+    out = tmp_path / "out"
+    lm.write_text(json.dumps({"units": "furlong", "points": {"nose_tip": [0, 0, 9]}}))
+    assert main(["preview", "--face", str(path), "--landmarks", str(lm), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "furlong" in err and "lm.json" in err
+    lm.write_text(json.dumps({"units": "cm", "points": {"nose_tip": [0, 0, 12]}}))  # 30 mm off
+    assert main(["preview", "--face", str(path), "--landmarks", str(lm), "--out", str(out)]) == 2
+    assert "nose_tip" in capsys.readouterr().err
+    assert not out.exists()
