@@ -34,7 +34,7 @@ def test01_every_shipped_preset_loads_and_applies(sphere_face):
 
 def test02_combined_presets_hold_their_parts():
     sad = {la.name for la in load_expression("sad").layers}
-    assert {"frown", "eye_pouch_l", "eye_pouch_r"} <= sad
+    assert {"frown_l", "frown_r", "eye_pouch_l", "eye_pouch_r"} <= sad
     smile = {la.name for la in load_expression("smile").layers}
     assert {"crow_l", "crow_r", "cheek_l", "cheek_r", "dimple_l", "dimple_r"} == smile
 
@@ -167,6 +167,6 @@ def test09_scenes_dir_override_and_include(tmp_path, monkeypatch):
 
 def test10_combine_refuses_shared_layers():
     sad, frown = load_expression("sad"), load_expression("frown")
-    with pytest.raises(InputError, match="'frown' is in both"):
+    with pytest.raises(InputError, match="'frown_l' is in both"):
         combine_layers([sad, frown])
-    assert len(combine_layers([load_expression("smile"), load_expression("sad")])) == 10
+    assert len(combine_layers([load_expression("smile"), load_expression("sad")])) == 11
