@@ -47,11 +47,44 @@ def rgb(value) -> dict:
     return {"type": "rgb", "value": [float(v) for v in value]}
 
 
-def skin_bsdf(tone: float, *, roughness: float = 0.45) -> dict:
-    """The fast default skin: a principled BSDF with skin's IOR and a moderate roughness."""
+#: Name of the per-vertex RGB albedo attribute (eyebrows, lips) that skin BSDFs may read.
+ALBEDO_ATTRIBUTE = "vertex_albedo"
+#: Eyebrow hair: a dark brown diffuse albedo (linear sRGB) and how much of the skin it hides.
+BROW_HAIR_ALBEDO = (0.035, 0.022, 0.016)
+BROW_COVERAGE = 0.8
+#: The lips' vermilion: skin albedo times this (redder, a little darker: more blood, thinner
+#: stratum corneum).
+LIP_TINT = (1.0, 0.74, 0.75)
+
+
+def skin_albedo_map(tone: float, brow=None, lip=None) -> np.ndarray:
+    """(n, 3) linear albedo per skin vertex: skin of ``tone`` with lips and brows where the
+    densities ``lip`` and ``brow`` (each (n,) in [0, 1], see :mod:`fxgen.face.appearance`) say."""
+    n = len(brow) if brow is not None else len(lip)
+    albedo = np.tile(skin_albedo(tone), (n, 1))
+    if lip is not None:
+        albedo *= 1.0 + np.asarray(lip, float)[:, None] * (np.asarray(LIP_TINT) - 1.0)
+    if brow is not None:
+        a = BROW_COVERAGE * np.asarray(brow, float)[:, None]
+        albedo = albedo * (1.0 - a) + a * np.asarray(BROW_HAIR_ALBEDO)
+    return albedo.astype(np.float32)
+
+
+def _base_color(tone: float, albedo_attribute: str | None, scale: float = 1.0) -> dict:
+    if albedo_attribute is None:
+        return rgb(skin_albedo(tone) * scale)
+    return {"type": "mesh_attribute", "name": albedo_attribute, "scale": float(scale)}
+
+
+def skin_bsdf(tone: float, *, roughness: float = 0.45, albedo_attribute: str | None = None) -> dict:
+    """The fast default skin: a principled BSDF with skin's IOR and a moderate roughness.
+
+    With ``albedo_attribute`` the base colour is read per vertex from that mesh attribute
+    (see :func:`skin_albedo_map`) instead of the uniform tone.
+    """
     return {
         "type": "principled",
-        "base_color": rgb(skin_albedo(tone)),
+        "base_color": _base_color(tone, albedo_attribute),
         "roughness": float(roughness),
         "specular": _principled_specular(SKIN_IOR),
     }
@@ -64,19 +97,19 @@ WET_ROUGHNESS = 0.12
 
 
 def wet_skin_bsdf(tone: float, *, wetness_attribute: str = "vertex_wetness",
-                  roughness: float = 0.45) -> dict:
+                  roughness: float = 0.45, albedo_attribute: str | None = None) -> dict:
     """Skin that is darker and glossier where the per-vertex wetness attribute says so.
 
     A ``blendbsdf`` between dry skin (weight 0) and wet skin (weight 1), weighted by the mesh
     attribute ``wetness_attribute`` (in [0, 1]).
     """
     wet = skin_bsdf(tone, roughness=WET_ROUGHNESS)
-    wet["base_color"] = rgb(skin_albedo(tone) * WET_ALBEDO_SCALE)
+    wet["base_color"] = _base_color(tone, albedo_attribute, WET_ALBEDO_SCALE)
     wet["specular"] = _principled_specular(WATER_IOR)
     return {
         "type": "blendbsdf",
         "weight": {"type": "mesh_attribute", "name": wetness_attribute},
-        "bsdf_0": skin_bsdf(tone, roughness=roughness),
+        "bsdf_0": skin_bsdf(tone, roughness=roughness, albedo_attribute=albedo_attribute),
         "bsdf_1": wet,
     }
 
@@ -226,10 +259,17 @@ def wet_subsurface_skin_bsdf(*, wetness_attribute: str = "vertex_wetness") -> di
 SKIN_MODELS: tuple[str, ...] = ("principled", "subsurface")
 
 
-def skin_material(tone: float, model: str = "principled", *, wet: bool = False) -> tuple[dict, dict | None]:
-    """``(bsdf, interior medium or None)`` for a skin ``model`` (see :data:`SKIN_MODELS`)."""
+def skin_material(tone: float, model: str = "principled", *, wet: bool = False,
+                  albedo_attribute: str | None = None) -> tuple[dict, dict | None]:
+    """``(bsdf, interior medium or None)`` for a skin ``model`` (see :data:`SKIN_MODELS`).
+
+    ``albedo_attribute`` (per-vertex brows and lips) applies to the principled model; the
+    subsurface model keeps a uniform medium.
+    """
     if model == "principled":
-        return (wet_skin_bsdf(tone) if wet else skin_bsdf(tone)), None
+        if wet:
+            return wet_skin_bsdf(tone, albedo_attribute=albedo_attribute), None
+        return skin_bsdf(tone, albedo_attribute=albedo_attribute), None
     if model == "subsurface":
         bsdf = wet_subsurface_skin_bsdf() if wet else subsurface_skin_bsdf()
         return bsdf, skin_medium(tone)

@@ -44,10 +44,15 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attribut
     for key, values in (attributes or {}).items():
         if not key.startswith("vertex_"):
             raise ValueError(f"attribute {key!r}: per-vertex attribute names start with 'vertex_'")
-        values = np.ascontiguousarray(values, dtype=np.float32).ravel()
-        if values.shape != (len(vertices),):
-            raise ValueError(f"attribute {key!r}: expected {len(vertices)} values, got {values.shape}")
-        mesh.add_attribute(key, 1, values.tolist() if _scalar() else mi.Float(values))
+        values = np.asarray(values, dtype=np.float32)
+        channels = 1 if values.ndim == 1 else values.shape[1]
+        if values.shape[0] != len(vertices) or channels not in (1, 3):
+            raise ValueError(
+                f"attribute {key!r}: expected ({len(vertices)},) or ({len(vertices)}, 3) values, "
+                f"got {values.shape}"
+            )
+        values = np.ascontiguousarray(values).ravel()
+        mesh.add_attribute(key, channels, values.tolist() if _scalar() else mi.Float(values))
     set_geometry(mesh, vertices, faces, normals)
     return mesh
 

@@ -123,13 +123,22 @@ def shape_specs(face, *, tears=(), wetness=None, skin_model: str = "principled",
     per-vertex ``wetness`` (zeros where it is None). A pair's two images both use the wet-skin
     BSDF, the dry one with zero wetness, so that the skin's code path is the same in both.
     """
+    from fxgen.face.appearance import brow_density, lip_density
+
     skin = face.skin
     wet = (wetness is not None) if wet is None else bool(wet)
-    skin_bsdf, skin_interior = materials.skin_material(face.skin_tone, skin_model, wet=wet)
-    attributes = None
+    brow, lip = brow_density(face), lip_density(face)
+    albedo_attr = None if (brow is None and lip is None) else materials.ALBEDO_ATTRIBUTE
+    skin_bsdf, skin_interior = materials.skin_material(
+        face.skin_tone, skin_model, wet=wet, albedo_attribute=albedo_attr
+    )
+    attributes = {}
+    if albedo_attr is not None:
+        attributes[albedo_attr] = materials.skin_albedo_map(face.skin_tone, brow, lip)
     if wet:
         w = np.zeros(len(skin.vertices), np.float32) if wetness is None else wetness
-        attributes = {"vertex_wetness": np.clip(np.asarray(w, np.float32), 0.0, 1.0)}
+        attributes["vertex_wetness"] = np.clip(np.asarray(w, np.float32), 0.0, 1.0)
+    attributes = attributes or None
     out = [ShapeSpec("skin", "skin", skin.vertices, skin.faces, skin.vertex_normals,
                      skin_bsdf, attributes, skin_interior)]
     water_interior = None if tear_absorption is None else materials.water_medium(tear_absorption)
