@@ -2,12 +2,15 @@
 
 Construction: a signed distance field made of smooth unions / subtractions of ellipsoids,
 capsules, cones and a few sculpted fields (eyelid shell with an almond aperture, ear
-height-field, lips with a cupid's bow, philtrum) is sampled on a narrow band of a 1.2 mm grid,
-polygonised by marching cubes, and every vertex is moved onto the exact zero set by Newton
-steps along the field's gradient (no terracing). Wrinkle regions (:data:`FINE_REGIONS`) are
-then refined by conforming edge splits until no edge there is longer than
-:data:`FINE_EDGE_MM`, each new vertex projected onto the surface too. The eyeballs are
-separate closed meshes of revolution (:class:`~fxgen.face.model.Part`).
+height-field with helix, antihelix, concha, tragus and lobule, lips with a cupid's bow,
+philtrum, nasolabial folds) is sampled on a narrow band of a graded grid (1.2 mm over the
+face and ears, 1.9 mm over the top and back of the cranium and the neck), polygonised by
+marching cubes, and every vertex is moved onto the exact zero set by Newton steps along the
+field's gradient (bisection where Newton stalls on a crease; no terracing). Bilateral
+features use a smooth |x| so that the field has no kink on the midline. Wrinkle regions
+(:data:`FINE_REGIONS`) are then refined by conforming edge splits until no edge there is
+longer than :data:`FINE_EDGE_MM`, each new vertex projected onto the surface too. The eyeballs
+are separate closed meshes of revolution (:class:`~fxgen.face.model.Part`).
 
 Millimetres, +y up, the face looking along +z, the subject's left at +x. The centre of the
 cranium sits near the origin; the chin is near y = -120, the vertex near y = +110 and the
@@ -68,10 +71,10 @@ def _anatomy(v: dict) -> _Anatomy:
     tip_y = a["nasion"][1] - 0.84 * L
     a["nose_tip"] = np.array([0.0, tip_y, a["subnasale"][2] + v["nose_projection"]])
     # mouth
-    a["stomion"] = np.array([0.0, a["subnasale"][1] - 21.0, 83.0])
+    a["stomion"] = np.array([0.0, a["subnasale"][1] - 20.0, 81.0])
     # chin
-    a["menton_y"] = a["stomion"][1] - 25.0 - v["chin_length"]
-    a["mouth_half_width"] = 24.0
+    a["menton_y"] = a["stomion"][1] - 24.0 - v["chin_length"]
+    a["mouth_half_width"] = 25.0
     return _Anatomy(a)
 
 
@@ -98,71 +101,117 @@ def _sub(P, box, d, fn, mirror=True):
     return d
 
 
+def _sabs(x, k=1.5):
+    """A smooth |x| (C-infinity, within k^2 / 2|x| of |x| away from the midline)."""
+    return np.sqrt(x * x + k * k)
+
+
+def _seg2(px, py, a, b):
+    """Distance in a plane from points (px, py) to the segment a-b, and the segment parameter."""
+    bx, by = b[0] - a[0], b[1] - a[1]
+    t = np.clip(((px - a[0]) * bx + (py - a[1]) * by) / (bx * bx + by * by), 0.0, 1.0)
+    return np.hypot(px - a[0] - t * bx, py - a[1] - t * by), t
+
+
+def _bump(r2):
+    """A compact C2 bump of the squared radius: (1 - r^2)^3 inside the unit ball, 0 outside."""
+    return np.clip(1.0 - r2, 0.0, None) ** 3
+
+
 def head_sdf(A: _Anatomy, P):
     """Signed distance (approximate, mm) of the skin at points ``P`` (N, 3); negative inside."""
     P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
     x, y, z = P[:, 0], P[:, 1], P[:, 2]
-    X = np.abs(x)
+    X = _sabs(x)
     fw = A.face_width / 136.0  # bizygomatic scale
     jw = A.jaw_width / 108.0
     ec = A.eye_c
-    # ---------------- cranium: egg shaped, narrower toward the forehead
-    cc = np.array([0.0, 28.0, -17.0])
-    hl = A.head_length / 195.0
-    t = np.clip((z - cc[2]) / (97.0 * hl), -1.0, 1.0)
-    sx = 1.0 - 0.08 * t - 0.06 * t * t
-    # a broad dome: the x-y section is a super-ellipse (p = 2.5) above the centre
-    u, v, w = X / (sx * 76.0), (y - cc[1]) / 82.0, (z - cc[2]) / (97.0 * hl)
-    au, av = np.abs(u), np.abs(v)
-    q = np.sqrt(u * u + v * v)
-    up = v > 0.0
-    q[up] = (au[up] ** 2 * np.sqrt(au[up]) + av[up] ** 2 * np.sqrt(av[up])) ** 0.4
-    d = (np.sqrt(q * q + w * w) - 1.0) * 80.0
-    # ---------------- neck, leaning slightly forward
-    ncz = -18.0 + 0.12 * (y + 60.0)
-    neck = S.ellipsoid_local(x, 0.0 * y, z - ncz, (56.0, 1.0, 51.0))
-    neck = S.smax(neck, y + 25.0, 10.0)
-    d = S.smin(d, neck, 10.0)
-    # ---------------- midface (maxilla) and the lower face
-    mid = S.ellipsoid(X, y, z, (0.0, -30.0, 16.0), (56.0 * fw, 50.0, 64.0))
-    d = S.smin(d, mid, 14.0)
     my = A.menton_y
-    gon = (jw * 54.0 - 9.0, -84.0, -14.0)
-    jaw = S.capsule(X, y, z, gon, (16.0 * jw, my + 10.0, 60.0), 9.0)
-    d = S.smin(d, jaw, 10.0)
-    lower = S.ellipsoid(X, y, z, (0.0, -72.0, 6.0), (34.0 * jw, 30.0, 58.0))
-    d = S.smin(d, lower, 12.0)
-    d = S.smax(d, -(y + 200.0), 2.0)  # the neck cut, a flat cap
-    cf = A.cheek_fullness
     st = A.stomion
     by = A.brow_y
+    cf = A.cheek_fullness
+    # ---------------- cranium: an ovoid, widest at the parietal eminences, squarer in plan
+    cc = np.array([0.0, 35.0, -18.0])
+    cz = 97.0 * A.head_length / 195.0
+    w = (z - cc[2]) / cz
+    # the vault is rounder above, fuller down toward the ears below the centre
+    v = (y - cc[1]) / (92.5 - 17.5 * np.tanh((y - cc[1]) / 30.0))
+    # wider behind and above the ears, narrower toward the forehead and the skull base
+    sx = 75.0 * (1.0 - 0.03 * w - 0.05 * w * w) * (1.0 + 0.02 * np.exp(-((v - 0.1) / 0.45) ** 2))
+    u = x / sx
+    q = (np.abs(u) ** 2.4 + np.abs(w) ** 2.4) ** (1.0 / 2.4)
+    d = (np.sqrt(q * q + v * v) - 1.0) * 82.0
+    # ---------------- neck: set back under the skull, leaning forward, with a waist
+    ncz = -22.0 + 0.2 * (y + 130.0)
+    nsx = 47.0 + 6.0 / (1.0 + np.exp((y + 165.0) / 12.0)) - 2.0 * np.exp(-(((y + 125.0) / 35.0) ** 2))
+    neck = (np.sqrt((x / nsx) ** 2 + ((z - ncz) / 56.0) ** 2) - 1.0) * 52.0
+    neck = S.smax(neck, y + 45.0, 12.0)
+    d = S.smin(d, neck, 16.0)
+    # sternocleidomastoids: from behind the ear down to the sternal notch
+    scm = S.capsule(X, y, z, (46.0, -48.0, -20.0), (12.0, -215.0, 42.0), 8.0)
+    d = S.smin(d, scm, 10.0)
+    # ---------------- the face mass: maxilla, mandible, chin and the mouth's muzzle, blended
+    # broadly among themselves and then more tightly onto the head and neck so that the
+    # jawline stands off the neck (the submandibular shadow)
+    mid = S.ellipsoid(x, y, z, (0.0, -30.0, 18.0), (55.0 * fw, 40.0, 58.0))
+    low = S.ellipsoid(x, y, z, (0.0, -60.0, 14.0), (0.5 * (52.0 * fw + 52.0 * jw), 44.0, 60.0 + 3.0 * cf))
+    fm = S.smin(mid, low, 14.0)
+    gx = 54.0 * jw - 7.0
+    gon = (gx, -88.0, -6.0)
+    ramus = S.capsule(X, y, z, (gx - 3.0, -30.0, -4.0), gon, 7.0)
+    body = S.capsule(X, y, z, gon, (15.0, my + 9.0, 62.0), 7.0)
+    mas = S.ellipsoid(X, y, z, (gx - 2.5, -58.0, 8.0), (9.0, 30.0, 22.0))
+    par = S.ellipsoid(X, y, z, (56.0 * fw - 7.0, -36.0, 14.0), (8.0, 18.0, 24.0))
+    mas = S.smin(mas, par, 10.0)
+    jaw = S.smin(S.smin(ramus, body, 6.0), mas, 10.0)
+    fm = S.smin(fm, jaw, 12.0)
+    # buccal fullness in front of the masseter: rounds the lower cheek into the jaw
+    bucc = S.ellipsoid(X, y, z, (37.0 * fw, -60.0, 36.0), (12.0, 17.0, 18.0 + 3.0 * cf), S.rot_y(-45))
+    fm = S.smin(fm, bucc, 14.0)
+    chin = S.ellipsoid(x, y, z, (0.0, my + 13.0, 65.5), (19.0, 13.0, 14.5))
+    fm = S.smin(fm, chin, 10.0)
+    muz = S.ellipsoid(x, y, z, (0.0, st[1] + 3.0, 56.0), (29.0, 24.0, 24.5))
+    fm = S.smin(fm, muz, 10.0)
+    d = S.smin(d, fm, 7.0)
+    # floor of the mouth: fills the space between the jaw's two halves above the throat
+    sub = S.ellipsoid(x, y, z, (0.0, my + 9.0, 28.0), (36.0 * jw, 10.0, 38.0))
+    d = S.smin(d, sub, 8.0)
+    d = S.smax(d, -(y + 200.0), 2.0)  # the neck cut, a flat cap
 
     def face_sides(d, x, y, z):
-        X = np.abs(x)
+        X = _sabs(x)
         # temples: a gentle hollow behind the lateral orbital rim
-        d = d + 2.5 * S.gauss(X, y, z, (60.0, 22.0, 38.0), (10.0, 16.0, 14.0))
-        zyg = S.ellipsoid(X, y, z, (50.0 * fw, -18.0, 36.0), (14.0, 11.0, 20.0), S.rot_y(-35))
-        d = S.smin(d, zyg, 12.0)
-        arch = S.capsule(X, y, z, (60.0 * fw, -16.0, 24.0), (62.0 * fw, -18.0, 0.0), 4.0)
-        d = S.smin(d, arch, 12.0)
-        cheek = S.ellipsoid(X, y, z, (34.0 * fw, -40.0, 55.0), (18.0, 18.0, 13.0 + 5.0 * cf))
-        d = S.smin(d, cheek, 14.0)
-        # masseter / buccal fill between the cheekbone and the jaw's angle
-        mas = S.ellipsoid(X, y, z, (0.5 * (50.0 * fw + jw * 54.0) - 9.0, -55.0, 12.0), (10.0, 28.0, 24.0))
-        d = S.smin(d, mas, 12.0)
-        chin = S.ellipsoid(X, y, z, (0.0, my + 14.0, 67.0), (17.0, 14.0, 14.5))
-        d = S.smin(d, chin, 10.0)
-        muz = S.ellipsoid(X, y, z, (0.0, st[1] + 2.0, 55.0), (30.0, 24.0, 23.0))
-        d = S.smin(d, muz, 10.0)
-        # orbits, brow, glabella
-        orb = S.ellipsoid(X, y, z, (ec[0], ec[1] + 2.0, ec[2] + 12.0), (19.0, 15.0, 12.0))
-        d = S.smax(d, -orb, 6.0)
-        brow = S.ellipsoid(X, y, z, (ec[0] - 3.0, by, ec[2] + 13.0), (21.0, 8.0, 9.5), S.rot_z(8))
-        d = S.smin(d, brow, 9.0)
-        glab = S.ellipsoid(X, y, z, (0.0, by - 1.0, 71.0), (13.0, 10.0, 9.0))
-        d = S.smin(d, glab, 6.0)
+        d = d + 2.2 * S.gauss(X, y, z, (56.0, 18.0, 42.0), (9.0, 14.0, 13.0))
+        zyg = S.ellipsoid(X, y, z, (49.0 * fw, -19.0, 36.0), (14.0, 13.0, 20.0), S.rot_y(-35))
+        d = S.smin(d, zyg, 16.0)
+        arch = S.capsule(X, y, z, (60.0 * fw, -17.0, 22.0), (62.0 * fw, -19.0, 0.0), 4.0)
+        d = S.smin(d, arch, 18.0)
+        cheek = S.ellipsoid(X, y, z, (33.0 * fw, -38.0, 55.0), (18.0, 16.0, 12.0 + 5.0 * cf))
+        d = S.smin(d, cheek, 13.0)
+        # the hollow below the cheekbone, in front of the masseter
+        d = d + (0.3 + 1.0 * (1.0 - cf)) * S.gauss(X, y, z, (44.0 * fw, -52.0, 44.0), (9.0, 10.0, 14.0))
+        # orbits, brow ridge, glabella, nasion
+        orb = S.ellipsoid(X, y, z, (ec[0], ec[1] + 2.0, ec[2] + 12.5), (19.0, 15.0, 10.0))
+        d = S.smax(d, -orb, 7.0)
+        brow = S.ellipsoid(X, y, z, (ec[0] - 4.0, by - 1.0, ec[2] + 11.0), (20.0, 7.0, 8.0), S.rot_z(6))
+        d = S.smin(d, brow, 12.0)
+        d = d - 1.6 * S.gauss(X, y, z, (17.0, by + 1.0, 72.0), (11.0, 6.0, 9.0))
+        d = d - 1.2 * S.gauss(x, y, z, (0.0, by - 1.0, 77.0), (8.0, 7.0, 8.0))
+        d = d + 1.2 * S.gauss(x, y, z, (0.0, A.nasion[1] - 1.0, 76.0), (7.0, 5.0, 8.0))
+        # nasolabial fold: a soft groove from the ala to beside the mouth corner, full lateral
+        a0 = (16.0 * nw + 2.0, tp[1] - 4.0)
+        a1 = (A.mouth_half_width + 6.0, st[1] - 6.0)
+        dist, t = _seg2(X, y, a0, a1)
+        side = (X - a0[0]) * (a1[1] - a0[1]) - (y - a0[1]) * (a1[0] - a0[0])
+        side = side / np.hypot(a1[0] - a0[0], a1[1] - a0[1])  # < 0 lateral of the line
+        zenv = np.exp(-(((z - 70.0) / 16.0) ** 2))
+        along = np.sin(np.pi * t) ** 2
+        d = d + zenv * along * (0.9 * np.exp(-((dist / 2.2) ** 2))
+                                - (0.8 + 0.8 * cf) * np.exp(-(((side + 6.0) / 5.0) ** 2)))
         return d
 
+    nw = A.nose_width / 34.0
+    tp = A.nose_tip
     d = _sub(P, _box((0, -40, 40), (95, 100, 80)), d, face_sides)
 
     def eyes(d, x, y, z):
@@ -198,80 +247,115 @@ def head_sdf(A: _Anatomy, P):
     d = _sub(P, _box(ec, (24, 24, 24)), d, eyes)
 
     nz = A.nasion
-    tp = A.nose_tip
     sn = A.subnasale
-    nw = A.nose_width / 34.0
 
     def nose(d, x, y, z):
-        X = np.abs(x)
+        X = _sabs(x, 1.0)
+        # dorsum: a broad bridge, narrower at the root
         dors = S.round_cone(
-            x * 1.4, y, z, (0.0, nz[1] - 4.0, nz[2] - 4.0), (0.0, tp[1] + 8.0, tp[2] - 7.5), 4.5, 5.5
+            x * 0.78, y, z, (0.0, nz[1] - 3.0, nz[2] - 4.5), (0.0, tp[1] + 7.0, tp[2] - 6.0), 4.0, 5.0
         )
         d = S.smin(d, dors, 5.0)
         side = S.ellipsoid(
-            X, y, z, (0.0, 0.5 * (nz[1] + sn[1]) - 4.0, nz[2] - 12.0),
-            (13.0 * nw, 0.5 * (nz[1] - sn[1]), 11.0),
+            x, y, z, (0.0, 0.5 * (nz[1] + sn[1]) - 5.0, nz[2] - 12.0),
+            (12.0 * nw, 0.5 * (nz[1] - sn[1]), 11.0),
         )
         d = S.smin(d, side, 6.0)
-        lob = S.ellipsoid(X, y, z, (0.0, tp[1] - 0.5, tp[2] - 7.0), (9.0 * nw, 7.0, 7.0))
-        d = S.smin(d, lob, 4.0)
-        ala = S.ellipsoid(
-            X, y, z, (12.0 * nw, tp[1] - 7.0, tp[2] - 15.5), (5.5 * nw, 5.5, 7.5), S.rot_y(-25)
-        )
-        d = S.smin(d, ala, 1.5)
+        # the lower nose: tip lobule, alae and columella blended with each other first, then
+        # set onto the face with a tight blend (the alar crease)
+        lob = S.ellipsoid(x, y, z, (0.0, tp[1] + 0.5, tp[2] - 7.0), (9.0 * nw, 6.8, 7.0))
+        # the alae as one broad wing across the nose base (its sides are the alar wings)
+        ala = S.ellipsoid(x, y, z, (0.0, tp[1] - 5.0, tp[2] - 16.0), (18.5 * nw, 5.4, 9.5))
+        low = S.smin(lob, ala, 5.0)
         col = S.capsule(
-            x * 1.6, y, z, (0.0, tp[1] - 4.0, tp[2] - 5.0), (0.0, sn[1] + 2.0, sn[2] + 1.0), 3.3
+            x * 1.5, y, z, (0.0, tp[1] - 4.5, tp[2] - 5.0), (0.0, sn[1] + 1.5, sn[2] + 0.5), 3.3
         )
-        d = S.smin(d, col, 2.0)
+        low = S.smin(low, col, 2.0)
+        d = S.smin(d, low, 2.2)
+        # two faint domes at the tip; a shallow supra-alar groove above the ala
+        d = d - 0.2 * S.gauss(X, y, z, (3.4, tp[1] + 0.5, tp[2] - 0.5), (2.6, 3.0, 3.0))
+        d = d + 0.35 * S.gauss(X, y, z, (10.0 * nw, tp[1] - 1.0, tp[2] - 10.0), (2.5, 2.5, 3.0))
         nos = S.ellipsoid(
-            X, y, z, (5.8 * nw, tp[1] - 8.5, tp[2] - 12.0), (2.4 * nw, 2.2, 4.5), S.rot_y(-15)
+            X, y, z, (6.4 * nw, tp[1] - 8.6, tp[2] - 11.5), (2.5 * nw, 2.2, 4.6), S.rot_y(-14)
         )
         return S.smax(d, -nos, 0.8)
 
-    d = _sub(P, _box((0, 0.5 * (nz[1] + sn[1]), 80), (32, 40, 32)), d, nose)
+    d = _sub(P, _box((0, 0.5 * (nz[1] + sn[1]), 80), (34, 42, 34)), d, nose)
 
     lf = A.lip_fullness
+    mw = A.mouth_half_width
 
     def lips(d, x, y, z):
-        X = np.abs(x)
-        zb = z + X * X / 70.0  # bend the lips around the dental arch
-        # upper lip: vermilion with a cupid's bow (raised border either side of the midline)
-        bow = 1.1 * np.exp(-(((X - 5.5) / 4.0) ** 2)) - 0.6 * np.exp(-((X / 2.5) ** 2))
-        taper = 1.0 - 0.55 * (X / 24.0) ** 2
-        up = S.ellipsoid_local(X / 23.0 * 5.0, (y - (st[1] + 3.6)) / np.maximum(taper, 0.3) - 0.5 * bow,
-                               zb - (st[2] - 4.5), (5.0, 4.2 + 0.6 * bow * 0.0, 7.0 + 1.8 * lf))
-        d = S.smin(d, up, 1.6)
-        lo = S.ellipsoid(X, y, zb, (0.0, st[1] - 5.0, st[2] - 7.0), (21.0, 5.5, 8.0 + 1.8 * lf))
+        X = _sabs(x, 1.0)
+        zb = z + X * X / 60.0  # bend the lips around the dental arch
+        # philtrum: two soft columns with a shallow groove between them
+        yy = (y - 0.5 * (sn[1] + st[1] + 8.0)) / (0.5 * (sn[1] - st[1] - 6.0))
+        env = _bump(yy * yy)
+        colx = 4.0 + 1.2 * (1.0 - yy)
+        d = d + env * (0.55 * np.exp(-((x / 2.0) ** 2)) - 0.55 * np.exp(-(((X - colx) / 1.8) ** 2)))
+        # upper lip vermilion: border with a cupid's bow (peaks either side of the midline)
+        bow = np.exp(-(((X - 5.0) / 3.2) ** 2)) - 0.5 * np.exp(-((x / 2.2) ** 2))
+        taper = np.sqrt(np.clip(1.0 - (X / (mw + 1.0)) ** 2, 0.0, 1.0) + 0.003)
+        ay = 3.5 * taper + 0.3
+        up = S.ellipsoid_local(X * (5.5 / mw), (y - (st[1] + 0.4 + ay + 0.5 * bow)) / ay * 4.0,
+                               zb - (st[2] - 2.5), (5.5, 4.0, 6.5 + 1.8 * lf))
+        d = S.smin(d, up, 0.9)
+        # lower lip: fuller and rounder, a little behind the upper
+        tl = np.sqrt(np.clip(1.0 - (X / (mw - 1.0)) ** 2, 0.0, 1.0) + 0.003)
+        al = 4.8 * tl + 0.3
+        lo = S.ellipsoid_local(X * (5.5 / (mw - 1.0)), (y - (st[1] - 0.3 - al)) / al * 5.0,
+                               zb - (st[2] - 3.8), (5.5, 5.0, 7.4 + 2.0 * lf))
         d = S.smin(d, lo, 1.0)
-        # philtrum: a shallow groove between two ridges from the nose base to the lip
-        yy = np.clip((y - (st[1] + 7.0)) / (sn[1] - st[1] - 7.0), 0.0, 1.0)
-        env = np.sin(np.pi * yy) ** 0.5 * (y > st[1] + 6.0)
-        d = d + env * (0.9 * np.exp(-((X / 2.6) ** 2)) - 0.6 * np.exp(-(((X - 5.5) / 2.2) ** 2)))
+        # the line between the lips: a groove where they meet
+        d = d + 0.6 * _bump((X / (mw - 1.0)) ** 2) * np.exp(-(((y - st[1]) / 0.9) ** 2)) * np.exp(
+            -(((zb - st[2] - 2.0) / 5.0) ** 2))
+        # modiolus: the mouth corners sit a little in; the mentolabial sulcus under the lower lip
+        d = d + 1.6 * S.gauss(X, y, z, (mw + 1.0, st[1], st[2] - 12.0), (4.0, 5.0, 8.0))
+        d = d + 3.2 * S.gauss(x, y, z, (0.0, st[1] - 14.0, 77.0), (14.0, 4.0, 9.0))
         return d
 
-    d = _sub(P, _box((0, st[1], 75), (34, 20, 25)), d, lips)
+    d = _sub(P, _box((0, st[1], 75), (40, 26, 28)), d, lips)
 
     def ears(d, x, y, z):
         X = np.abs(x)
-        eo = np.array([70.0, -22.0, -16.0])
-        eu, ev, ew = X - eo[0], y - eo[1], z - eo[2]
+        # ear frame: a along its long axis (up, leaning back 15 deg), b across (+ forward),
+        # the ear's plane hinged at its root and turned out by 20 deg behind
+        yc, zr, xr = -21.0, -8.0, 64.0
         c15, s15 = np.cos(np.radians(15)), np.sin(np.radians(15))
-        uu = c15 * ev - s15 * ew
-        vv = s15 * ev + c15 * ew
-        ww = eu
-        fl = np.radians(22)
-        vv, ww = np.cos(fl) * vv + np.sin(fl) * ww, -np.sin(fl) * vv + np.cos(fl) * ww
-        o2 = S.ellipsoid_local(uu, vv + 5.0, 0.0 * ww, (31.0, 18.0, 1.0))
-        ring = o2 + 3.0
-        h = 1.8 + 3.5 * np.exp(-((ring / 2.6) ** 2)) + 1.6 * np.exp(-(((o2 + 9.0) / 2.4) ** 2))
-        h = h - 4.0 * S.gauss(uu, vv, 0.0 * ww, (-6.0, 1.0, 0.0), (9.0, 7.0, 1.0))
-        ear = S.smax(o2, ww - h, 1.0)
-        ear = S.smax(ear, -ww - 6.0, 1.0)
-        lobe = S.ellipsoid_local(uu + 25.0, vv + 2.0, ww - 1.0, (8.0, 9.0, 3.5))
-        ear = S.smin(ear, lobe, 3.0)
-        return S.smin(d, ear, 2.5)
+        a = c15 * (y - yc) - s15 * (z - zr)
+        b = s15 * (y - yc) + c15 * (z - zr)
+        cp, sp = np.cos(np.radians(22)), np.sin(np.radians(22))
+        dX = X - xr
+        n = cp * dX + sp * b
+        bb = cp * b - sp * dX
+        # outline: an egg, broader at the top, centred behind the root
+        bc = bb + 16.5
+        wid = 15.5 + 2.5 * np.tanh(a / 15.0)
+        o2 = np.sqrt((a / 30.0) ** 2 + (bc / wid) ** 2)
+        rim = 1.0 - o2
+        # front-surface height above the plane
+        h = 2.0
+        up = 0.5 * (1.0 + np.tanh((a + 0.35 * bb + 6.0) / 3.0))  # the helix runs from the crus up and back
+        h = h + 3.2 * up * np.exp(-(((rim - 0.07) / 0.055) ** 2))  # helix rim
+        h = h - 1.4 * up * np.exp(-(((rim - 0.19) / 0.06) ** 2))   # scapha
+        da, _ = _seg2(a, bb, (-12.0, -19.0), (8.0, -22.0))  # antihelix stem
+        db_, _ = _seg2(a, bb, (8.0, -22.0), (19.0, -18.0))  # superior crus
+        dc, _ = _seg2(a, bb, (8.0, -22.0), (12.0, -9.0))    # inferior crus
+        ah = np.exp(-((da / 2.6) ** 2)) + np.exp(-((db_ / 2.2) ** 2)) + 0.8 * np.exp(-((dc / 2.0) ** 2))
+        h = h + 2.6 * np.minimum(ah, 1.2)
+        # tragus and antitragus either side of the intertragic notch, and the lobule
+        h = h + 4.2 * np.exp(-((a + 7.0) / 5.0) ** 2 - ((bb + 1.5) / 2.6) ** 2)
+        h = h + 2.8 * np.exp(-((a + 15.0) / 3.5) ** 2 - ((bb + 17.0) / 3.5) ** 2)
+        lob = np.exp(-((a + 22.0) / 6.0) ** 2 - ((bb + 13.0) / 7.0) ** 2)
+        h = h + 1.2 * lob
+        back = -2.4 - 1.8 * lob
+        ear = S.smax(S.smax((o2 - 1.0) * 15.0, n - h, 2.0), back - n, 1.5)
+        d = S.smin(d, ear, 2.5)
+        # the concha bowl in front of the antihelix, deepest toward the canal
+        con = S.ellipsoid(a, bb, n, (-3.5, -8.0, 1.0), (8.5, 7.0, 5.5))
+        return S.smax(d, -con, 2.5)
 
-    d = _sub(P, _box((72, -22, -16), (22, 40, 32)), d, ears)
+    d = _sub(P, _box((72, -20, -24), (26, 42, 36)), d, ears)
     return d
 
 
@@ -313,34 +397,50 @@ def _revolve(profile, n_seg=96):
 
 
 def _eye_profiles(A):
-    """(r, z) profiles, local to the eye centre, of the sclera, iris, pupil and cornea."""
+    """(r, z) profiles, local to the eye centre, of the sclera, iris, pupil and cornea.
+
+    The iris sits in a shallow well of the sclera and rises to meet the well's rim at the
+    limbus; the cornea's back follows the iris (and pupil) front a hair in front of it, so
+    through the cornea the iris meets the sclera with no visible wall or gap.
+    """
     R, Rc, Ri, Rp = EYE_RADIUS, CORNEA_RADIUS, IRIS_RADIUS, PUPIL_RADIUS
     co = A.cornea_off
     z_limbus = np.sqrt(R * R - Ri * Ri)
-    well_r = Ri + 0.05
-    z_well = z_limbus - 1.9
+    well_r = Ri + 0.03
+    z_rim = np.sqrt(R * R - well_r * well_r)  # where the well's wall meets the sphere
+    z_well = z_limbus - 1.6
     # sclera: sphere with a shallow well behind the limbus holding the iris
     ang0 = np.arcsin(well_r / R)
     angs = np.linspace(ang0, np.pi, 60)
-    sc = [(0.0, z_well), (well_r * 0.5, z_well), (well_r, z_well), (well_r, z_limbus - 0.6)]
+    sc = [(0.0, z_well), (well_r * 0.5, z_well), (well_r, z_well)]
     sc += [(R * np.sin(a), R * np.cos(a)) for a in angs]
     sc[-1] = (0.0, -R)
     # iris: a shallow cone rising toward the limbus (front), flat back
-    iris_back = z_well + 0.05
+    i0 = z_well + 0.30
+    rise = (z_rim - 0.03) - i0
+
+    def iris_front(r):
+        return i0 + rise * (r / Ri) ** 2.5
+
     rs = np.linspace(0.0, Ri, 24)[1:]
-    ir = [(0.0, z_well + 0.35)] + [(r_, z_well + 0.35 + 1.1 * (r_ / Ri) ** 2.5) for r_ in rs]
+    ir = [(0.0, i0)] + [(r_, iris_front(r_)) for r_ in rs]
+    iris_back = z_well + 0.05
     ir += [(Ri, iris_back), (0.0, iris_back)]
     # pupil: a thin black disc just in front of the iris centre
     pz = z_well + 0.35
     pu = [(0.0, pz + 0.12), (Rp, pz + 0.12), (Rp, pz - 0.15), (0.0, pz - 0.15)]
-    # cornea: the corneal cap in front of the limbus down to a flat back in front of the iris
-    back = z_well + 0.35 + 1.15 + 0.05
-    rc_edge = Ri - 0.02
+    # cornea: the corneal cap in front of the limbus; its back follows the iris and pupil
+    gap = 0.03
+    rc_edge = Ri - 0.01
     z_edge = co + np.sqrt(Rc * Rc - rc_edge * rc_edge)
     angs_c = np.linspace(0.0, np.arcsin(rc_edge / Rc), 24)
     cor = [(Rc * np.sin(a), co + Rc * np.cos(a)) for a in angs_c]
     cor[0] = (0.0, co + Rc)
-    cor += [(rc_edge, back), (0.0, back)]
+    back = [(r_, iris_front(r_) + gap) for r_ in np.linspace(rc_edge, Rp + 0.15, 20)]
+    top = max(pz + 0.12, iris_front(Rp + 0.15)) + gap
+    back += [(Rp + 0.05, top), (0.0, top)]
+    assert all(zb < z_edge for _, zb in back)
+    cor += back
     return {"sclera": sc, "iris": ir, "pupil": pu, "cornea": cor}
 
 
@@ -358,6 +458,32 @@ def _value_grad(A, V, eps=0.01):
     val = f.mean(axis=0)
     grad = np.einsum("kn,kc->nc", f, _TETRA) / (4.0 * eps)
     return val, grad
+
+
+def _bisect_onto(A, V, reach=0.6, n=49):
+    """Move points onto the zero set by bisection along their gradient line: the sign change
+    nearest each point within ``reach`` mm is bracketed and halved 40 times (points with no
+    sign change in reach stay where they are)."""
+    V = np.array(V, dtype=np.float64)
+    val, g = _value_grad(A, V)
+    g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+    t = np.linspace(-reach, reach, n)
+    Q = V[:, None, :] + t[None, :, None] * g[:, None, :]
+    f = head_sdf(A, Q.reshape(-1, 3)).reshape(len(V), n)
+    ch = np.signbit(f[:, :-1]) != np.signbit(f[:, 1:])
+    mid = 0.5 * (t[:-1] + t[1:])
+    score = np.where(ch, np.abs(mid)[None, :], np.inf)
+    k = np.argmin(score, axis=1)
+    ok = np.isfinite(score[np.arange(len(V)), k])
+    a, b = t[k], t[k + 1]
+    sa = np.signbit(f[np.arange(len(V)), k])
+    for _ in range(40):
+        c = 0.5 * (a + b)
+        same = np.signbit(head_sdf(A, V + c[:, None] * g)) == sa
+        a = np.where(same, c, a)
+        b = np.where(same, b, c)
+    c = np.where(ok, 0.5 * (a + b), 0.0)
+    return V + c[:, None] * g
 
 
 def _project(A, V, iters=3, tol=1e-4):
@@ -378,50 +504,102 @@ def _project(A, V, iters=3, tol=1e-4):
     return V
 
 
-def _block_centres(lo, H, nb):
-    ax = [lo[i] + H * (np.arange(nb[i]) + 0.5) for i in range(3)]
-    return np.stack(np.meshgrid(*ax, indexing="ij"), axis=-1).reshape(-1, 3)
+#: How the base grid is graded, per axis: bands (lo, hi, spacing as a fraction of the face
+#: spacing) each with a ramp of :data:`_RAMP` mm back up to the coarse spacing. A cell is
+#: as fine as its three axes allow: the face, the ears and the sides of the head get the face
+#: spacing, the top and back of the cranium and the neck the coarse one.
+_BANDS = (
+    ((-99.0, 99.0, 1.0),),
+    ((-104.0, 74.0, 1.0),),
+    ((-52.0, 130.0, 1.0),),
+)
+_RAMP = 12.0
 
 
-def _narrow_band_grid(A, h, b1=8, b2=2, lip=1.5):
-    """The SDF sampled on a grid of spacing ``h``, exactly only near the surface.
+def _axis_nodes(lo, hi, h, hf, bands):
+    """Node coordinates on [lo, hi]: spacing ``hf`` x each band's factor inside it, ramping
+    to ``h`` outside."""
 
+    def spacing(t):
+        out = h
+        for b0, b1, f in bands:
+            hb = min(hf * f, h)
+            ramp = min(max(b0 - t, t - b1, 0.0) / _RAMP, 1.0)
+            out = min(out, hb + (h - hb) * ramp)
+        return out
+
+    xs = [lo]
+    while xs[-1] < hi:
+        t = xs[-1]
+        xs.append(t + spacing(t + 0.5 * spacing(t)))
+    return np.array(xs)
+
+
+def _narrow_band_grid(A, h, hf=None, b1=8, b2=2, lip=1.5):
+    """The SDF sampled on a graded rectilinear grid, exactly only near the surface.
+
+    The spacing is ``hf`` over the front of the face (:data:`_BANDS`) and ``h`` elsewhere.
     Two levels of blocks (``b1`` and ``b2`` cells wide) are kept only where their centre is
     within reach of the surface (``lip`` allows for a Lipschitz constant above 1); every
     other node takes the sign of its block's centre, which is all marching cubes needs there.
+    Returns the grid and the node coordinates of its three axes.
     """
     lo, hi = _BOUNDS
-    n1 = np.ceil((hi - lo) / (h * b1)).astype(int)
-    n = n1 * b1 + 1  # nodes per axis
-    H1 = h * b1
-    d1 = head_sdf(A, _block_centres(lo, H1, n1)).reshape(tuple(n1))
-    act1 = np.abs(d1) < lip * 0.5 * np.sqrt(3.0) * H1 + h
-    grid = np.repeat(np.repeat(np.repeat(np.sign(d1).astype(np.float32) * H1, b1, 0), b1, 1), b1, 2)
+    hf = h if hf is None else hf
+    axes = []
+    for k in range(3):
+        a = _axis_nodes(lo[k], hi[k], h, hf, _BANDS[k])
+        nb = int(np.ceil((len(a) - 1) / b1))
+        pad = nb * b1 + 1 - len(a)
+        a = np.concatenate([a, a[-1] + h * np.arange(1, pad + 1)])
+        axes.append(a)
+    n = np.array([len(a) for a in axes])
+    n1 = (n - 1) // b1
+
+    def centres_and_reach(bw, idx):
+        """Physical centres and half-diagonals of blocks ``idx`` (K, 3), ``bw`` cells wide."""
+        c = np.empty((len(idx), 3))
+        ext2 = np.zeros(len(idx))
+        for k in range(3):
+            a0 = axes[k][idx[:, k] * bw]
+            a1 = axes[k][idx[:, k] * bw + bw]
+            c[:, k] = 0.5 * (a0 + a1)
+            ext2 += (a1 - a0) ** 2
+        return c, 0.5 * np.sqrt(ext2)
+
+    i1 = np.stack(np.meshgrid(*[np.arange(m) for m in n1], indexing="ij"), -1).reshape(-1, 3)
+    c1, r1 = centres_and_reach(b1, i1)
+    d1 = head_sdf(A, c1)
+    act1 = (np.abs(d1) < lip * r1 + h).reshape(tuple(n1))
+    sg1 = np.sign(d1).astype(np.float32).reshape(tuple(n1))
+    grid = np.repeat(np.repeat(np.repeat(sg1 * (b1 * h), b1, 0), b1, 1), b1, 2)
     grid = np.pad(grid, ((0, 1), (0, 1), (0, 1)), mode="edge")
     # level 2: sub-blocks of the active blocks
     r = b1 // b2
     a1 = np.argwhere(act1)  # (K, 3) block indices
     sub = np.stack(np.meshgrid(np.arange(r), np.arange(r), np.arange(r), indexing="ij"), -1).reshape(-1, 3)
     s_idx = (a1[:, None, :] * r + sub[None]).reshape(-1, 3)  # sub-block indices
-    H2 = h * b2
-    d2 = head_sdf(A, lo + H2 * (s_idx + 0.5))
-    # write the sub-block signs into the grid (their nodes)
+    c2, r2 = centres_and_reach(b2, s_idx)
+    d2 = head_sdf(A, c2)
     off = np.stack(np.meshgrid(*[np.arange(b2)] * 3, indexing="ij"), -1).reshape(-1, 3)
     nodes = (s_idx[:, None, :] * b2 + off[None]).reshape(-1, 3)
-    grid[nodes[:, 0], nodes[:, 1], nodes[:, 2]] = np.repeat(np.sign(d2) * H2, len(off))
-    act2 = np.abs(d2) < lip * 0.5 * np.sqrt(3.0) * H2 + 0.5 * h
+    grid[nodes[:, 0], nodes[:, 1], nodes[:, 2]] = np.repeat(np.sign(d2) * (b2 * h), len(off))
+    act2 = np.abs(d2) < lip * r2 + 0.5 * h
     s_act = s_idx[act2]
     off = np.stack(np.meshgrid(*[np.arange(b2 + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
     nodes = (s_act[:, None, :] * b2 + off[None]).reshape(-1, 3)
-    flat = np.unique(np.ravel_multi_index(nodes.T, tuple(n)))
+    mark = np.zeros(tuple(n), bool)
+    mark[nodes[:, 0], nodes[:, 1], nodes[:, 2]] = True
+    flat = np.flatnonzero(mark)
     nodes = np.stack(np.unravel_index(flat, tuple(n)), axis=1)
-    vals = head_sdf(A, lo + h * nodes).astype(np.float32)
+    pts = np.stack([axes[k][nodes[:, k]] for k in range(3)], axis=1)
+    vals = head_sdf(A, pts).astype(np.float32)
     # keep marching-cubes vertices off the grid nodes: no slivers of (near) zero area
     eps = np.float32(0.08 * h)
     small = np.abs(vals) < eps
     vals[small] = np.where(vals[small] < 0, -eps, eps)
     grid[nodes[:, 0], nodes[:, 1], nodes[:, 2]] = vals
-    return grid, lo
+    return grid, axes
 
 
 def _largest_component(F, nv):
@@ -440,26 +618,34 @@ def _largest_component(F, nv):
     return remap[F], used
 
 
-def _base_mesh(A, h=1.2):
+def _base_mesh(A, h=None, hf=None):
+    """Marching-cubes skin on the graded grid (``h`` elsewhere, ``hf`` on the face), projected
+    onto the zero set. ``hf`` defaults to ``h`` scaled like the defaults."""
     from skimage import measure
 
-    grid, lo = _narrow_band_grid(A, h)
-    V, F, _, _ = measure.marching_cubes(grid, 0.0, spacing=(h, h, h), allow_degenerate=False)
-    V = V.astype(np.float64) + lo
+    h = BASE_GRID_MM if h is None else h
+    if hf is None:
+        hf = h * FACE_GRID_MM / BASE_GRID_MM
+    grid, axes = _narrow_band_grid(A, h, hf)
+    V, F, _, _ = measure.marching_cubes(grid, 0.0, allow_degenerate=False)
+    # index space -> millimetres (vertices lie on grid edges: per-axis interpolation is exact)
+    V = np.stack([np.interp(V[:, k], np.arange(len(axes[k])), axes[k]) for k in range(3)], axis=1)
     F = F.astype(np.int64)
     F, used = _largest_component(F, len(V))
-    V = _project(A, V[used], 4)
+    V = _project(A, V[used], 2)
     return V, F
 
 
 # ----------------------------------------------------------------------------- public API
 
-GEOMETRY_VERSION = 1
+GEOMETRY_VERSION = 2
 
 #: Largest skin edge (mm) inside the :data:`FINE_REGIONS`.
 FINE_EDGE_MM = 0.5
-#: Edge length (mm) of the base marching-cubes grid elsewhere.
-BASE_GRID_MM = 1.2
+#: Spacing (mm) of the base marching-cubes grid away from the face.
+BASE_GRID_MM = 1.9
+#: Spacing (mm) of the base grid over the front of the face (graded in between).
+FACE_GRID_MM = 1.2
 
 
 @dataclass(frozen=True)
@@ -504,7 +690,7 @@ SHAPE_PARAMETERS: dict[str, ShapeParameter] = dict(
         _P("face_width", 124.0, 136.0, 150.0, "mm", "bizygomatic (cheekbone) width of the face"),
         _P("jaw_width", 94.0, 108.0, 124.0, "mm", "bigonial width of the jaw at its angles"),
         _P("chin_length", 12.0, 20.0, 30.0, "mm", "drop of the chin below the lower lip "
-           "(larger = longer lower face; menton = stomion - 25 - chin_length)"),
+           "(larger = longer lower face; menton = stomion - 24 - chin_length)"),
         _P("nose_length", 42.0, 50.0, 60.0, "mm", "vertical nasion-to-subnasale length; the tip "
            "and nostrils sit lower on a longer nose"),
         _P("nose_width", 28.0, 34.0, 42.0, "mm", "alar width (across the nostril wings)"),
@@ -732,7 +918,7 @@ def _build(vals):
     from fxgen.face.refine import refine
 
     A = _anatomy(vals)
-    V, F = _base_mesh(A, BASE_GRID_MM)
+    V, F = _base_mesh(A, BASE_GRID_MM, FACE_GRID_MM)
     raw = _raw_landmarks(A)
     ec = np.array([A.eye_c, A.eye_c * [-1, 1, 1]])
 
@@ -740,8 +926,8 @@ def _build(vals):
         m = np.zeros(len(P), bool)
         for name, reg in FINE_REGIONS.items():
             c = reg.center(raw)
-            # grown by 2 mm so that edges touching the region's rim are refined too
-            rx, ry = reg.radii[0] + 2.0, reg.radii[1] + 2.0
+            # grown by 1 mm so that edges touching the region's rim are refined too
+            rx, ry = reg.radii[0] + 1.0, reg.radii[1] + 1.0
             mm = ((P[:, 0] - c[0]) / rx) ** 2 + ((P[:, 1] - c[1]) / ry) ** 2 <= 1.0
             mm &= np.abs(P[:, 2] - c[2]) <= reg.depth + 2.0
             for e in ec:
@@ -753,7 +939,11 @@ def _build(vals):
     # a last pass for the few vertices one Newton step left off the surface
     off = np.flatnonzero(np.abs(head_sdf(A, V)) > 1e-3)
     if off.size:
-        V[off] = _project(A, V[off], 6)
+        V[off] = _project(A, V[off], 16, tol=1e-6)
+        # where Newton stalls (on a crease of the field) bracket the zero along the normal
+        off = off[np.abs(head_sdf(A, V[off])) > 1e-3]
+        if off.size:
+            V[off] = _bisect_onto(A, V[off])
     lm = {}
     names = list(raw)
     snapped = _snap(V, F, np.array([raw[k] for k in names]))

@@ -90,17 +90,38 @@ def split_edges(V, F, mark, project: Callable[[np.ndarray], np.ndarray] | None =
 def refine(V, F, inside: Callable[[np.ndarray], np.ndarray], max_edge: float,
            project: Callable[[np.ndarray], np.ndarray] | None = None, max_iter: int = 12):
     """Split edges longer than ``max_edge`` that touch the region ``inside(points) -> bool``
-    until none is left (or ``max_iter`` rounds)."""
+    until none is left (or ``max_iter`` rounds per stage).
+
+    The splits are staged by halving thresholds (..., 4, 2, 1 x ``max_edge``) so that an edge
+    is cut at most about once more than it needs: every edge that the last stage splits is
+    at most twice ``max_edge`` long, so its halves end between ``max_edge / 2`` and
+    ``max_edge`` and the region is not over-refined.
+    """
     V = np.asarray(V, np.float64)
     F = np.asarray(F, np.int64)
     touched = np.asarray(inside(V), bool)
-    for _ in range(max_iter):
-        E, fe = unique_edges(F)
-        L = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
-        m = (L > max_edge) & (touched[E[:, 0]] | touched[E[:, 1]])
-        nv = len(V)
-        V, F, n = split_edges(V, F, lambda V_, E_: m, project, (E, fe))
-        if n == 0:
-            break
-        touched = np.concatenate([touched, np.asarray(inside(V[nv:]), bool)])
-    return V, F
+    # only the faces with a vertex in the region can change: an edge is split only if one of
+    # its ends is in the region, and then both of its faces are in this set
+    near = touched[F].any(axis=1)
+    rest, F = F[~near], F[near]
+    if len(F) == 0:
+        return V, rest
+    E, fe = unique_edges(F)
+    L = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    sel = touched[E[:, 0]] | touched[E[:, 1]]
+    top = float(L[sel].max()) if sel.any() else 0.0
+    stages = [max_edge]
+    while stages[-1] * 2.0 < top:
+        stages.append(stages[-1] * 2.0)
+    for thr in stages[::-1]:
+        for _ in range(max_iter):
+            m = (L > thr) & (touched[E[:, 0]] | touched[E[:, 1]])
+            nv = len(V)
+            V, F, n = split_edges(V, F, lambda V_, E_: m, project, (E, fe))
+            if n == 0:
+                break
+            touched = np.concatenate([touched, np.asarray(inside(V[nv:]), bool)])
+            E, fe = unique_edges(F)
+            L = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    return V, np.concatenate([rest, F])
+

@@ -293,3 +293,10 @@ def test_cache_hit_and_corrupt_file(head, cache_dir):
     assert np.array_equal(rebuilt.skin.vertices, head.skin.vertices)
     assert files[0].stat().st_size > 1000
     assert not list(cache_dir.glob("*.tmp"))
+
+
+def test_skin_vertices_on_the_zero_set(head):
+    """Every skin vertex lies on the field's zero level set (Newton projection converged)."""
+    A = P._anatomy({k: head.params[k] for k in P.SHAPE_PARAMETERS})
+    d = np.abs(P.head_sdf(A, np.asarray(head.skin.vertices)))
+    assert d.max() < 0.005, f"{(d >= 0.005).sum()} vertices off the surface, worst {d.max():.4f} mm"
