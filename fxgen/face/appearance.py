@@ -10,7 +10,7 @@ way out and 13 mm at the outer end; half as thick as 5 mm at the inner end, tape
 2 mm soft edge; a fine, seeded (position-hashed) variation of 30 % for a hair-like texture.
 Vermilion: above and below the mouth line between the mouth corners, 0.32 and 0.40 of the half
 mouth width high at the centre, thinning to the corners as (1 - (x/w)^2)^0.6; a 1 mm soft edge.
-Both only on skin facing the front (normal z > 0.2) near the feature's depth.
+Both only on skin facing the front (normal z above -0.3, fully from 0.1) near the feature's depth.
 """
 
 from __future__ import annotations
@@ -38,7 +38,9 @@ def _hash01(points: np.ndarray, seed: int) -> np.ndarray:
 
 
 def _front_facing(face: Face) -> np.ndarray:
-    return np.asarray(face.skin.vertex_normals)[:, 2] > 0.2
+    """1 where the skin faces the front (normal z >= 0.1), fading to 0 at normal z = -0.3."""
+    nz = np.asarray(face.skin.vertex_normals)[:, 2]
+    return np.clip((nz + 0.3) / 0.4, 0.0, 1.0)
 
 
 def brow_density(face: Face, *, seed: int = 0) -> np.ndarray | None:
