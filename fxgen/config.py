@@ -37,3 +37,19 @@ def describe_validation_error(err) -> str:
         msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
         parts.append(f"key {key!r}: {msg} (got {e.get('input')!r})")
     return "; ".join(parts)
+
+
+def read_toml(path) -> dict:
+    """A TOML file as a dict; :class:`InputError` naming the file if missing or malformed."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except OSError as err:
+        raise InputError(f"{path}: not readable: {err}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{path}: not valid TOML: {err}") from None

@@ -39,14 +39,13 @@ from __future__ import annotations
 import logging
 import math
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Sequence, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from fxgen.config import describe_validation_error, preset_dir
+from fxgen.config import describe_validation_error, preset_dir, read_toml
 from fxgen.errors import InputError
 from fxgen.layers import Layer, RegionSpec, Schedule, Term
 
@@ -227,13 +226,7 @@ def _load(path: Path, stack: tuple[Path, ...]) -> tuple[str, list[Layer]]:
     if key in stack:
         chain = " -> ".join(p.stem for p in stack + (key,))
         raise InputError(f"{path}: include cycle: {chain}")
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as err:
-        raise InputError(f"{path}: not readable: {err}") from None
-    except tomllib.TOMLDecodeError as err:
-        raise InputError(f"{path}: not valid TOML: {err}") from None
+    data = read_toml(path)
     try:
         model = ExpressionModel.model_validate(data)
     except ValidationError as err:

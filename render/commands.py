@@ -90,27 +90,7 @@ def run_export_scene(args) -> int:
     return 0
 
 
-def _resolution(text: str) -> tuple[int, int]:
-    parts = text.lower().replace("x", " ").split()
-    try:
-        vals = [int(p) for p in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected N or WxH, got {text!r}") from None
-    if len(vals) == 1:
-        vals = vals * 2
-    if len(vals) != 2 or min(vals) <= 0:
-        raise argparse.ArgumentTypeError(f"expected positive N or WxH, got {text!r}")
-    return vals[0], vals[1]
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
+from fxgen.cli import _positive_int, _resolution  # one definition of each  # noqa: E402
 
 
 def add_common(p: argparse.ArgumentParser, resolution=_resolution, positive_int=_positive_int) -> None:

@@ -5,13 +5,12 @@ Every error names the file, the key and what was expected. Unknown keys are erro
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from fxgen.config import describe_validation_error, scenes_dir
+from fxgen.config import describe_validation_error, read_toml, scenes_dir
 from fxgen.errors import InputError
 
 Vec3 = tuple[float, float, float]
@@ -108,13 +107,7 @@ def preset_names(kind: str) -> list[str]:
 def load_model(path: Path, model: type[M]) -> M:
     """Read a TOML file into ``model``; :class:`InputError` naming the file and key if bad."""
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise InputError(f"{path}: not readable TOML: {err}") from None
+    data = read_toml(path)
     try:
         return model.model_validate(data)
     except ValidationError as err:

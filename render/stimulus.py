@@ -19,7 +19,6 @@ import hashlib
 import json
 import logging
 import time as _time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -28,6 +27,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fxgen import __version__
+from fxgen.config import read_toml
 from fxgen.errors import InputError
 from render import materials, presets
 
@@ -284,13 +284,7 @@ def load_stimulus(path, *, face=None, overrides: dict | None = None) -> Stimulus
     before validation: the command line's ``--spp`` and friends.
     """
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise InputError(f"{path}: not readable TOML: {err}") from None
+    data = read_toml(path)
     for key, value in (overrides or {}).items():
         if isinstance(value, dict) and isinstance(data.get(key), dict):
             data[key] = {**data[key], **value}

@@ -11,13 +11,12 @@ tear does not exist yet.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from fxgen.config import describe_validation_error, preset_dir
+from fxgen.config import describe_validation_error, preset_dir, read_toml
 from fxgen.errors import InputError
 
 __all__ = [
@@ -287,13 +286,7 @@ def load_tear(name_or_path) -> TearSpec:
         if not path.is_file():
             valid = ", ".join(tear_names()) or "none"
             raise InputError(f"unknown tear preset {text!r}; valid: {valid}")
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise InputError(f"{path}: not readable TOML: {err}") from None
+    data = read_toml(path)
     return tear_from_dict(data, where=str(path))
 
 

@@ -39,7 +39,7 @@ def test04_non_positive_resolution_and_spp_are_rejected(tmp_path):
 def test05_broken_toml_names_file(tmp_path):
     f = tmp_path / "x.toml"
     f.write_text("resolution = [64,\n")
-    with pytest.raises(InputError, match="x.toml: not readable TOML"):
+    with pytest.raises(InputError, match="x.toml: not valid TOML"):
         presets.load_model(f, presets.RenderSettings)
 
 
