@@ -1,19 +1,15 @@
 """Command functions for ``fxgen render``, ``fxgen animate`` and ``fxgen export-scene``.
 
 ``fxgen.cli`` registers them (its ``cmd_*`` functions import this module when run, so
-``import fxgen`` never imports Mitsuba). ``python -m render.commands ...`` runs the same commands
-with the same arguments and exit codes (0 done, 1 fxgen error, 2 bad input) on its own.
+``import fxgen`` never imports Mitsuba).
+Errors are raised; ``fxgen.cli.main`` turns them into messages and exit codes.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
-from fxgen.errors import FxgenError, InputError
-
-EXIT_BAD_INPUT = 2
+from fxgen.errors import InputError
 
 
 def _overrides(args) -> dict:
@@ -88,52 +84,3 @@ def run_export_scene(args) -> int:
     xml = export_stimulus(stim, args.out, time=args.time, with_tear=not args.without_tear)
     _console().print(f"wrote {xml}; render it with: mitsuba -m {stim.settings.variant if stim.settings.variant != 'auto' else 'llvm_ad_rgb'} -o image.exr {xml}")
     return 0
-
-
-from fxgen.cli import _positive_int, _resolution  # one definition of each  # noqa: E402
-
-
-def add_common(p: argparse.ArgumentParser, resolution=_resolution, positive_int=_positive_int) -> None:
-    p.add_argument("spec", type=Path, help="stimulus spec (TOML, see scenes/stimuli/)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--times", type=float, nargs="+", default=None, help="animation times (s), replacing the spec's")
-    p.add_argument("--spp", type=positive_int, default=None, help="samples per pixel")
-    p.add_argument("--resolution", type=resolution, default=None, help="N or WxH pixels")
-    p.add_argument("--variant", default=None, help="Mitsuba variant or auto")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m render.commands")
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("render", help="render a stimulus (and with --pair its no-tear twin)")
-    add_common(p)
-    p.add_argument("--pair", action="store_true", help="also render the without-tear image of each time")
-    p.set_defaults(func=run_render)
-    p = sub.add_parser("animate", help="render a stimulus as a frame sequence, GIF and MP4")
-    add_common(p)
-    p.add_argument("--frames", type=_positive_int, default=None, help="frames from the spec's first time")
-    p.add_argument("--fps", type=float, default=25.0, help="frames per second")
-    p.add_argument("--mode", choices=("inplace", "rebuild"), default="inplace", help="scene update strategy")
-    p.set_defaults(func=run_animate)
-    p = sub.add_parser("export-scene", help="write the scene as Mitsuba XML plus PLY meshes")
-    add_common(p)
-    p.add_argument("--time", type=float, default=None, help="which time (default: the spec's first)")
-    p.add_argument("--without-tear", action="store_true", help="export the without-tear scene")
-    p.set_defaults(func=run_export_scene)
-    return parser
-
-
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except InputError as err:
-        _console(stderr=True).print(f"[bold red]error:[/] {err}", markup=True)
-        return EXIT_BAD_INPUT
-    except FxgenError as err:
-        _console(stderr=True).print(f"[bold red]error:[/] {err}", markup=True)
-        return 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

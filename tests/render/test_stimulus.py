@@ -152,7 +152,7 @@ def test07_same_spec_twice_gives_identical_exr_pixels(pair, face, drop_file, tmp
 
 
 def test08_cli_render_pair_and_bad_input_exit_codes(tmp_path, face, variant):
-    from render.commands import main
+    from fxgen.cli import main
 
     face.skin.export(tmp_path / "egg.ply")
     (tmp_path / "lm.json").write_text('{"units": "mm", "points": {"nose_tip": [0, 0, 90]}}')
