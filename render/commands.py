@@ -7,9 +7,7 @@ Errors are raised; ``fxgen.cli.main`` turns them into messages and exit codes.
 
 from __future__ import annotations
 
-from pathlib import Path
 
-from fxgen.errors import InputError
 
 
 def _overrides(args) -> dict:
