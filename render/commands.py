@@ -8,8 +8,6 @@ Errors are raised; ``fxgen.cli.main`` turns them into messages and exit codes.
 from __future__ import annotations
 
 
-
-
 def _overrides(args) -> dict:
     out: dict = {}
     render = {}
