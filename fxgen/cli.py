@@ -21,7 +21,7 @@ EXIT_BAD_INPUT = 2
 def _console(stderr: bool = False):
     from rich.console import Console
 
-    return Console(stderr=stderr, highlight=False)
+    return Console(stderr=stderr, highlight=False, soft_wrap=True)  # messages stay one line
 
 
 def _parse_param(text: str) -> tuple[str, float]:

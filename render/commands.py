@@ -7,6 +7,8 @@ Errors are raised; ``fxgen.cli.main`` turns them into messages and exit codes.
 
 from __future__ import annotations
 
+from fxgen.cli import _console
+
 
 def _overrides(args) -> dict:
     out: dict = {}
@@ -22,12 +24,6 @@ def _overrides(args) -> dict:
     if getattr(args, "times", None):
         out["times"] = list(args.times)
     return out
-
-
-def _console(stderr: bool = False):
-    from rich.console import Console
-
-    return Console(stderr=stderr, highlight=False)
 
 
 def run_render(args) -> int:
