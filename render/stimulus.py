@@ -378,8 +378,8 @@ class GeometrySource:
 def check_tears_outside_skin(face, tears, *, max_embed_mm: float = MAX_TEAR_EMBED_MM) -> None:
     """:class:`InputError` naming a tear whose vertices lie inside the skin deeper than allowed.
 
-    Depth is the exact distance to the nearest skin triangle (candidates: the triangles around
-    the 8 nearest skin vertices), negative inside (against the triangle's outward normal).
+    Depth is the exact distance to the nearest skin triangle, measured inside the skin
+    (against the triangle's outward normal); see :func:`skin_penetration`.
     """
     for name, mesh in tears:
         depth = skin_penetration(face.skin, np.asarray(mesh.vertices, np.float64))
@@ -392,21 +392,36 @@ def check_tears_outside_skin(face, tears, *, max_embed_mm: float = MAX_TEAR_EMBE
             )
 
 
-def skin_penetration(skin, points: np.ndarray) -> np.ndarray:
+def skin_penetration(skin, points: np.ndarray, *, margin_mm: float = 3.0) -> np.ndarray:
     """How far (mm) each point lies inside ``skin``: (n,) >= 0, 0 for points outside.
 
     Exact: the closest point on the skin (:func:`fxgen.face.loading.closest_points_on_surface`,
     whatever the mix of triangle sizes) and the side of that triangle's plane the point is on.
+    Only the skin triangles within ``margin_mm`` of the points' bounding box are searched (a
+    point less than ``margin_mm`` inside the skin has its closest skin point among them), so a
+    frame's check costs little on a large head; the whole skin is searched when none are near.
     """
+    import trimesh
+
     from fxgen.face.loading import closest_points_on_surface
 
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    closest, dist, tri = closest_points_on_surface(skin, points)
     verts = np.asarray(skin.vertices, np.float64)
-    a, b, c = (verts[np.asarray(skin.faces)[tri, j]] for j in range(3))
+    faces = np.asarray(skin.faces)
+    if len(points):
+        lo, hi = points.min(axis=0) - margin_mm, points.max(axis=0) + margin_mm
+        near = np.all((verts >= lo) & (verts <= hi), axis=1)
+        keep = near[faces].any(axis=1)
+        if keep.any():
+            used, local = np.unique(faces[keep], return_inverse=True)
+            skin = trimesh.Trimesh(verts[used], local.reshape(-1, 3), process=False)
+            verts, faces = skin.vertices, skin.faces
+    closest, dist, tri = closest_points_on_surface(skin, points)
+    a, b, c = (np.asarray(verts)[np.asarray(faces)[tri, j]] for j in range(3))
     normal = np.cross(b - a, c - a)
     side = np.einsum("ij,ij->i", points - closest, normal)
     return np.where(side < 0, dist, 0.0)
+
 
 def frame_shape_specs(stim: Stimulus, geo: FrameGeometry, *, with_tear: bool):
     """The shape specs of one image: the tear and its wetness only ``with_tear``.

@@ -189,3 +189,20 @@ def test09_scalar_mask_fallback_matches_llvm(tmp_path, variant):
     assert np.abs(s["mask"] - j["mask"]).sum() <= 0.5  # at most two sub-pixel rays disagree
     assert np.allclose(s["depth"], j["depth"], atol=1e-2)
     assert np.allclose(s["normal"], j["normal"], atol=1e-3)
+
+
+def test_skin_penetration_cropped_search_equals_whole_skin():
+    """Searching only the skin near the points gives the whole-skin answer."""
+    import trimesh
+
+    from render.stimulus import skin_penetration
+
+    skin = trimesh.creation.icosphere(subdivisions=5, radius=90.0)
+    rng = np.random.default_rng(0)
+    dirs = rng.normal(size=(400, 3)) * [0.2, 0.2, 1.0] + [0, 0, 3.0]
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    pts = dirs * (90.0 + rng.uniform(-1.0, 1.0, size=(400, 1)))
+    cropped = skin_penetration(skin, pts)
+    whole = skin_penetration(skin, pts, margin_mm=1e6)
+    assert np.allclose(cropped, whole, atol=1e-9)
+    assert (cropped > 0).any() and (cropped == 0).any()
