@@ -163,11 +163,50 @@ def write_report(data: dict, out_dir: Path) -> tuple[Path, Path]:
     return md, js
 
 
+def memory_run(out: Path, frames: int = 300) -> list[float]:
+    """RSS (MiB) per frame over a long in-place animation (128x128, 4 spp), written to
+    ``out/memory.md``: memory should stay flat however many frames are rendered."""
+    from fxgen.fileio import atomic_path
+    from render.animate import render_animation
+    from render.variants import use_variant
+
+    choice = use_variant("auto")
+    face = _face()
+    src = Source(face)
+    tmp = Path(tempfile.mkdtemp(prefix="fxgen-bench-mem-"))
+    drop_path = tmp / "drop.ply"
+    src.at(0.0).tears[0][1].export(drop_path)
+    stim = _stim(face, (128, 128), 4, str(drop_path))
+    r = render_animation(stim, tmp / "o", times=np.linspace(0.0, 1.0, frames), mode="inplace",
+                         source=src, write_frames=False, movie=False)
+    rss = [s.rss_mb for s in r.stats]
+    marks = sorted({min(frames - 1, k) for k in (5, 50, 100, 150, 200, 250, frames - 1)})
+    lines = [
+        "# Memory over a long in-place animation", "",
+        f"Variant `{choice.variant}`; {frames} frames, 128x128, 4 spp, 81920-triangle egg plus a "
+        "drop that changes topology at t = 0.5 (frame {0}).".format(frames // 2), "",
+        "| frame | " + " | ".join(str(k) for k in marks) + " |",
+        "|---|" + "---|" * len(marks),
+        "| RSS MiB | " + " | ".join(f"{rss[k]:.0f}" for k in marks) + " |", "",
+    ]
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / "memory.md") as tmp_md:
+        tmp_md.write_text("\n".join(lines))
+    return rss
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m render.bench")
     p.add_argument("--quick", action="store_true", help="a tenth of the frames")
+    p.add_argument("--memory", type=int, metavar="FRAMES", default=None,
+                   help="only the memory run: RSS over FRAMES in-place frames (memory.md)")
     p.add_argument("--out", type=Path, default=Path("results/bench"))
     args = p.parse_args(argv)
+    if args.memory is not None:
+        rss = memory_run(args.out, args.memory)
+        print(f"RSS {rss[min(5, len(rss) - 1)]:.0f} MiB at frame 5, {rss[-1]:.0f} MiB at frame {len(rss) - 1}; "
+              f"table in {args.out / 'memory.md'}")
+        return 0
     data = bench(quick=args.quick)
     write_report(data, args.out)
     from rich.console import Console
