@@ -27,15 +27,14 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import re
 import struct
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from fxgen.fileio import atomic_path
 from fxgen.errors import InputError
 from fxgen.face.model import Face
 from fxgen.layers import Deformer, Layer, prepare, vertex_normals
@@ -176,15 +175,8 @@ def parse_times(spec) -> np.ndarray:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 # --------------------------------------------------------------------------------------------
@@ -244,6 +236,18 @@ class _GltfBuilder:
         }
         self.accessors.append(acc)
         return len(self.accessors) - 1
+
+    def static_mesh(self, name: str, mesh, material: int) -> dict:
+        """A glTF mesh (positions, normals, indices) for a trimesh that does not animate."""
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        pos = self.accessor(v.astype(np.float32), "VEC3", target=_ARRAY_BUFFER, minmax=True)
+        nrm = self.accessor(vertex_normals(v, mesh.faces).astype(np.float32), "VEC3",
+                            target=_ARRAY_BUFFER)
+        ind = self.accessor(np.asarray(mesh.faces, dtype=np.uint32).reshape(-1), "SCALAR",
+                            target=_ELEMENT_ARRAY_BUFFER)
+        return {"name": name, "primitives": [{
+            "attributes": {"POSITION": pos, "NORMAL": nrm}, "indices": ind, "mode": 4,
+            "material": material}]}
 
     def binary(self) -> bytes:
         data = b"".join(self.chunks)
@@ -359,13 +363,6 @@ def _build_glb(face: Face, deformer: Deformer, times: np.ndarray, frames_pos, fr
     nodes[0]["children"].append(1)
     mat_index = {}
     for name, part in face.parts.items():
-        m = part.mesh
-        pv = np.asarray(m.vertices, dtype=np.float64)
-        p_pos = b.accessor(pv.astype(np.float32), "VEC3", target=_ARRAY_BUFFER, minmax=True)
-        p_nrm = b.accessor(vertex_normals(pv, m.faces).astype(np.float32), "VEC3",
-                           target=_ARRAY_BUFFER)
-        p_ind = b.accessor(np.asarray(m.faces, dtype=np.uint32).reshape(-1), "SCALAR",
-                           target=_ELEMENT_ARRAY_BUFFER)
         if part.material not in mat_index:
             rgba = _MATERIAL_COLOURS.get(part.material, (0.8, 0.8, 0.8, 1.0))
             mat = {"name": part.material, "pbrMetallicRoughness": {
@@ -374,9 +371,7 @@ def _build_glb(face: Face, deformer: Deformer, times: np.ndarray, frames_pos, fr
                 mat["alphaMode"] = "BLEND"
             materials.append(mat)
             mat_index[part.material] = len(materials) - 1
-        meshes.append({"name": name, "primitives": [{
-            "attributes": {"POSITION": p_pos, "NORMAL": p_nrm}, "indices": p_ind, "mode": 4,
-            "material": mat_index[part.material]}]})
+        meshes.append(b.static_mesh(name, part.mesh, mat_index[part.material]))
         nodes.append({"name": name, "mesh": len(meshes) - 1})
         nodes[0]["children"].append(len(nodes) - 1)
     # Tears change topology from frame to frame: one node per tear per frame, shown (scale 1)
@@ -390,15 +385,7 @@ def _build_glb(face: Face, deformer: Deformer, times: np.ndarray, frames_pos, fr
         water = len(materials) - 1
     for k, tears in enumerate(tear_frames):
         for name, mesh in tears:
-            tv = np.asarray(mesh.vertices, dtype=np.float64)
-            t_pos = b.accessor(tv.astype(np.float32), "VEC3", target=_ARRAY_BUFFER, minmax=True)
-            t_nrm = b.accessor(vertex_normals(tv, mesh.faces).astype(np.float32), "VEC3",
-                               target=_ARRAY_BUFFER)
-            t_ind = b.accessor(np.asarray(mesh.faces, dtype=np.uint32).reshape(-1), "SCALAR",
-                               target=_ELEMENT_ARRAY_BUFFER)
-            meshes.append({"name": f"{name}_{target_names[k]}", "primitives": [{
-                "attributes": {"POSITION": t_pos, "NORMAL": t_nrm}, "indices": t_ind,
-                "mode": 4, "material": water}]})
+            meshes.append(b.static_mesh(f"{name}_{target_names[k]}", mesh, water))
             shown = np.zeros((len(times), 3), dtype=np.float32)
             shown[k] = 1.0
             nodes.append({"name": f"{name}_{target_names[k]}", "mesh": len(meshes) - 1,
