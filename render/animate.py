@@ -40,10 +40,19 @@ def rss_mb() -> float:
 
 @dataclass
 class FrameStats:
-    """Per frame: animation time, seconds in geometry, scene update, ``mi.render``, writing."""
+    """Seconds one frame spent in each stage, and the process's memory after it.
+
+    ``geometry_s``: building the frame's face and tears (fxgen); ``check_s``: the tear-in-skin
+    check; ``upload_s``: copying arrays into Mitsuba's buffers (or building the scene dict);
+    ``update_s``: Mitsuba bringing the scene up to date (``params.update()``'s BVH rebuild, or
+    ``mi.load_dict``); ``render_s``: ``mi.render`` and reading the image back; ``write_s``:
+    encoding and writing the frame.
+    """
 
     time: float
     geometry_s: float
+    check_s: float
+    upload_s: float
     update_s: float
     render_s: float
     write_s: float
@@ -52,7 +61,18 @@ class FrameStats:
 
     @property
     def total_s(self) -> float:
-        return self.geometry_s + self.update_s + self.render_s + self.write_s
+        return (self.geometry_s + self.check_s + self.upload_s + self.update_s + self.render_s
+                + self.write_s)
+
+    @property
+    def mitsuba_s(self) -> float:
+        """Time inside Mitsuba: the scene update and the render."""
+        return self.update_s + self.render_s
+
+    @property
+    def harness_s(self) -> float:
+        """Everything that is not Mitsuba's own work."""
+        return self.total_s - self.mitsuba_s
 
 
 @dataclass
@@ -76,13 +96,15 @@ def frame_times(stim, frames: int | None = None, fps: float = 25.0) -> list[floa
 class InPlaceScene:
     """A loaded scene whose meshes are updated in place from frame geometry."""
 
-    def __init__(self, stim, geo, *, with_tear: bool = True):
+    def __init__(self, stim, geo, *, with_tear: bool = True, scene_dict: dict | None = None):
         from render.scene import load_scene
         from render.stimulus import stimulus_scene_dict
 
         self.stim = stim
         self.with_tear = with_tear
-        self.scene = load_scene(stimulus_scene_dict(stim, geo, with_tear=with_tear))
+        if scene_dict is None:
+            scene_dict = stimulus_scene_dict(stim, geo, with_tear=with_tear)
+        self.scene = load_scene(scene_dict)
         self.params = None
         self.tear_names = self._names(geo)
         self.has_wetness = bool(stim.tears)
@@ -91,14 +113,20 @@ class InPlaceScene:
         return tuple(name for name, _ in geo.tears) if self.with_tear else ()
 
     def update(self, geo) -> bool:
-        """Bring the scene to ``geo``; True if it had to be rebuilt (the set of tears changed)."""
+        """Bring the scene to ``geo``; True if it had to be rebuilt (the set of tears changed).
+
+        Afterwards ``upload_s`` and ``update_s`` hold the seconds spent copying the arrays and in
+        ``params.update()`` (for a rebuild: all of it in ``update_s``).
+        """
         import mitsuba as mi
 
         from render.mesh_adapter import set_scene_geometry
         from render.scene import tear_key
 
+        start = _time.perf_counter()
         if self._names(geo) != self.tear_names:
             self.__init__(self.stim, geo, with_tear=self.with_tear)
+            self.upload_s, self.update_s = 0.0, _time.perf_counter() - start
             return True
         if self.params is None:
             self.params = mi.traverse(self.scene)
@@ -110,7 +138,9 @@ class InPlaceScene:
         for name, mesh in (geo.tears if self.with_tear else ()):
             set_scene_geometry(self.params, tear_key(name), mesh.vertices, mesh.faces,
                                mesh.vertex_normals, update=False)
+        mid = _time.perf_counter()
         self.params.update()
+        self.upload_s, self.update_s = mid - start, _time.perf_counter() - mid
         return False
 
 
@@ -167,35 +197,40 @@ def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: f
     for i, t in enumerate(times):
         s0 = _time.perf_counter()
         geo = source.at(t)
-        check_tears_outside_skin(geo.face, geo.tears)
         s1 = _time.perf_counter()
+        check_tears_outside_skin(geo.face, geo.tears)
+        s2 = _time.perf_counter()
         if mode == "rebuild" or live is None:
+            scene_dict = stimulus_scene_dict(stim, geo, with_tear=True)
+            s3 = _time.perf_counter()
             if mode == "rebuild":
                 live = None
-                scene = load_scene(stimulus_scene_dict(stim, geo, with_tear=True))
+                scene = load_scene(scene_dict)
             else:
-                live = InPlaceScene(stim, geo)
+                live = InPlaceScene(stim, geo, scene_dict=scene_dict)
                 scene = live.scene
+            upload_s, update_s = s3 - s2, _time.perf_counter() - s3
             rebuilt = True
         else:
             rebuilt = live.update(geo)
             scene = live.scene
+            upload_s, update_s = live.upload_s, live.update_s
         res.rebuilds += int(rebuilt)
-        s2 = _time.perf_counter()
         img, render_s = render_image(scene, settings)
-        s3 = _time.perf_counter()
-        img = np.nan_to_num(img, nan=0.0, posinf=0.0, neginf=0.0)
-        srgb = imageio.encode_srgb(imageio.composite(img, settings.background),
-                                   exposure_ev=settings.exposure_ev)
-        if movie:
-            pngs.append(srgb)
-        if write_frames:
-            path = out_dir / "frames" / f"frame_{i:04d}.png"
-            imageio.write_png(path, imageio.composite(img, settings.background),
-                              exposure_ev=settings.exposure_ev, bits=settings.png_bits)
-            res.frames.append(path)
         s4 = _time.perf_counter()
-        res.stats.append(FrameStats(t, s1 - s0, s2 - s1 - 0.0, render_s, s4 - s3,
+        if movie or write_frames:
+            # encode_srgb maps NaN to 0 (none should occur; render_stimulus counts them).
+            linear = imageio.composite(img, settings.background)
+            srgb = imageio.encode_srgb(linear, exposure_ev=settings.exposure_ev,
+                                       bits=settings.png_bits)
+            if movie:
+                pngs.append(srgb if srgb.dtype == np.uint8 else np.round(srgb / 257.0).astype(np.uint8))
+            if write_frames:
+                path = out_dir / "frames" / f"frame_{i:04d}.png"
+                imageio.write_encoded_png(path, srgb)
+                res.frames.append(path)
+        s5 = _time.perf_counter()
+        res.stats.append(FrameStats(t, s1 - s0, s2 - s1, upload_s, update_s, render_s, s5 - s4,
                                     rebuilt, rss_mb()))
         del scene
     if movie and pngs:
@@ -204,7 +239,8 @@ def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: f
     info = {
         "stimulus_id": stim.id, "variant": choice.variant, "mode": mode, "fps": fps,
         "rebuilds": res.rebuilds, "spec": stim.full,
-        "frames": [{**s.__dict__, "total_s": s.total_s} for s in res.stats],
+        "frames": [{**s.__dict__, "total_s": s.total_s, "mitsuba_s": s.mitsuba_s,
+                    "harness_s": s.harness_s} for s in res.stats],
     }
     with atomic_path(out_dir / "animation.json") as tmp:
         tmp.write_text(json.dumps(info, indent=1))

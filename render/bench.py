@@ -59,13 +59,28 @@ def _stim(face, res, spp, drop_path):
                                 camera=cam, render={"resolution": list(res), "spp": spp}), face=face)
 
 
-def _summary(name, res, spp, per_frame, render, first, n):
-    mean = statistics.fmean(per_frame) if per_frame else float("nan")
-    rmean = statistics.fmean(render) if render else float("nan")
+def _summary(name, res, spp, stats, n):
+    """A table row from per-frame :class:`render.animate.FrameStats` (first frame apart)."""
+    rest = stats[1:] or stats
+
+    def mean(attr):
+        return statistics.fmean(getattr(s, attr) for s in rest)
+
+    total, mitsuba, render = mean("total_s"), mean("mitsuba_s"), mean("render_s")
+    harness = mean("harness_s")
     return {"mode": name, "resolution": f"{res[0]}x{res[1]}", "spp": spp, "frames": n,
-            "s_per_frame": mean, "s_in_render": rmean,
-            "overhead_pct": 100.0 * (mean - rmean) / mean if render else None,
-            "first_frame_s": first}
+            "s_per_frame": total, "s_in_render": render, "s_in_update": mean("update_s"),
+            "s_geometry": mean("geometry_s"), "s_check": mean("check_s"),
+            "s_upload": mean("upload_s"), "s_write": mean("write_s"), "s_harness": harness,
+            "overhead_pct": 100.0 * harness / mitsuba,
+            "outside_render_pct": 100.0 * (total - render) / total,
+            "first_frame_s": stats[0].total_s}
+
+
+def _cli_summary(res, spp, per_frame, process_s, n):
+    return {"mode": "mitsuba-cli", "resolution": f"{res[0]}x{res[1]}", "spp": spp, "frames": n,
+            "s_per_frame": statistics.fmean(per_frame[1:]),
+            "cli_process_s": statistics.fmean(process_s[1:]), "first_frame_s": per_frame[0]}
 
 
 def bench(quick: bool = False) -> dict:
@@ -92,9 +107,7 @@ def bench(quick: bool = False) -> dict:
             out = tmp / f"{mode}_{res[0]}"
             r = render_animation(stim, out, times=times, mode=mode, source=src,
                                  write_frames=False, movie=False)
-            tot = [s.total_s for s in r.stats]
-            rend = [s.render_s for s in r.stats]
-            rows.append(_summary(mode, res, spp, tot[1:], rend[1:], tot[0], n))
+            rows.append(_summary(mode, res, spp, r.stats, n))
             rss[f"{mode}_{res[0]}"] = [round(s.rss_mb, 1) for s in r.stats]
         # mitsuba command line: export each frame (XML + PLY) and run the renderer on it.
         n = counts["mitsuba-cli"]
@@ -113,9 +126,7 @@ def bench(quick: bool = False) -> dict:
                                     threads=None)  # `-t N` makes 3.9.1 hang after writing
             per.append(time.perf_counter() - start)
             cli_only.append(cli_s)
-        row = _summary("mitsuba-cli", res, spp, per[1:], [], per[0], n)
-        row["cli_process_s"] = statistics.fmean(cli_only[1:])
-        rows.append(row)
+        rows.append(_cli_summary(res, spp, per, cli_only, n))
     import drjit as dr
     import mitsuba as mi
 
@@ -140,16 +151,26 @@ def write_report(data: dict, out_dir: Path) -> tuple[Path, Path]:
         "Per-frame means exclude each mode's first frame (reported apart: kernel compile, scene load).",
         "`inplace`: mi.traverse + params.update per frame; `rebuild`: mi.load_dict per frame;",
         "`mitsuba-cli`: export XML + PLY per frame and run the `mitsuba` command line on it.", "",
-        "| mode | resolution | spp | frames | s / frame | s in mi.render | harness overhead | first frame s |",
-        "|---|---|---|---|---|---|---|---|",
+        "Columns, seconds per frame: *render* is `mi.render` plus reading the image back; *update* is",
+        "Mitsuba bringing the scene up to date (`params.update()`, whose Embree BVH rebuild covers",
+        "every mesh, or `mi.load_dict`); *geometry* is building the frame's meshes (here the",
+        "benchmark's own deforming egg and drop); *check* the tear-in-skin test; *upload* copying",
+        "arrays into Mitsuba; *write* encoding the frame. *Harness overhead* is everything that is",
+        "not Mitsuba (geometry + check + upload + write) over Mitsuba's time (update + render).", "",
+        "| mode | resolution | spp | frames | s / frame | render | update | geometry | check | upload | write | harness overhead | outside mi.render | first frame s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in data["rows"]:
-        over = "-" if r["overhead_pct"] is None else f"{r['overhead_pct']:.1f} %"
-        rend = "-" if r["s_in_render"] != r["s_in_render"] else f"{r['s_in_render']:.3f}"
         if r["mode"] == "mitsuba-cli":
-            rend = f"(process {r['cli_process_s']:.3f})"
+            lines.append(f"| {r['mode']} | {r['resolution']} | {r['spp']} | {r['frames']} | "
+                         f"{r['s_per_frame']:.3f} | (process {r['cli_process_s']:.3f}) | - | - | - | - "
+                         f"| - | - | - | {r['first_frame_s']:.2f} |")
+            continue
         lines.append(f"| {r['mode']} | {r['resolution']} | {r['spp']} | {r['frames']} | "
-                     f"{r['s_per_frame']:.3f} | {rend} | {over} | {r['first_frame_s']:.2f} |")
+                     f"{r['s_per_frame']:.3f} | {r['s_in_render']:.3f} | {r['s_in_update']:.3f} | "
+                     f"{r['s_geometry']:.4f} | {r['s_check']:.4f} | {r['s_upload']:.4f} | "
+                     f"{r['s_write']:.4f} | {r['overhead_pct']:.1f} % | "
+                     f"{r['outside_render_pct']:.1f} % | {r['first_frame_s']:.2f} |")
     for key, vals in data["rss_mb"].items():
         if len(vals) > 6:
             lines.append("")
@@ -180,14 +201,25 @@ def memory_run(out: Path, frames: int = 300) -> list[float]:
     r = render_animation(stim, tmp / "o", times=np.linspace(0.0, 1.0, frames), mode="inplace",
                          source=src, write_frames=False, movie=False)
     rss = [s.rss_mb for s in r.stats]
-    marks = sorted({min(frames - 1, k) for k in (5, 50, 100, 150, 200, 250, frames - 1)})
+    step = max(1, frames // 10)
+    marks = sorted({*range(0, frames, step), frames - 1})
+    half = frames // 2
+    # Growth per 100 frames, by least squares, over each half (the drop's topology changes
+    # at the half-way frame): a leak shows as a slope; a high-water mark as a one-off step.
+    slopes = []
+    for lo_, hi_ in ((min(100, half // 2), half), (half + min(100, half // 2), frames)):
+        xs = np.arange(lo_, hi_)
+        slopes.append(100.0 * float(np.polyfit(xs, np.asarray(rss)[lo_:hi_], 1)[0]) if len(xs) > 2 else float("nan"))
     lines = [
         "# Memory over a long in-place animation", "",
         f"Variant `{choice.variant}`; {frames} frames, 128x128, 4 spp, 81920-triangle egg plus a "
-        "drop that changes topology at t = 0.5 (frame {0}).".format(frames // 2), "",
+        f"drop that changes topology (642 to 2562 vertices) at t = 0.5 (frame {half}).", "",
         "| frame | " + " | ".join(str(k) for k in marks) + " |",
         "|---|" + "---|" * len(marks),
         "| RSS MiB | " + " | ".join(f"{rss[k]:.0f}" for k in marks) + " |", "",
+        f"Least-squares growth, MiB per 100 frames: {slopes[0]:+.2f} over frames "
+        f"{min(100, half // 2)}-{half - 1}, {slopes[1]:+.2f} over frames "
+        f"{half + min(100, half // 2)}-{frames - 1} (each half after its first 100 frames).", "",
     ]
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / "memory.md") as tmp_md:
@@ -213,13 +245,17 @@ def main(argv=None) -> int:
     from rich.table import Table
 
     table = Table(title=f"render benchmark ({data['variant']}, {data['machine']['cpus']} cores)")
-    for col in ("mode", "res", "spp", "frames", "s/frame", "s in render", "overhead", "first"):
+    for col in ("mode", "res", "spp", "frames", "s/frame", "render", "update", "harness",
+                "overhead", "first"):
         table.add_column(col)
     for r in data["rows"]:
+        cli = r["mode"] == "mitsuba-cli"
         table.add_row(r["mode"], r["resolution"], str(r["spp"]), str(r["frames"]),
                       f"{r['s_per_frame']:.3f}",
-                      f"{r['s_in_render']:.3f}" if r["mode"] != "mitsuba-cli" else f"proc {r['cli_process_s']:.3f}",
-                      "-" if r["overhead_pct"] is None else f"{r['overhead_pct']:.1f}%",
+                      f"proc {r['cli_process_s']:.3f}" if cli else f"{r['s_in_render']:.3f}",
+                      "-" if cli else f"{r['s_in_update']:.3f}",
+                      "-" if cli else f"{r['s_harness']:.4f}",
+                      "-" if cli else f"{r['overhead_pct']:.1f}%",
                       f"{r['first_frame_s']:.2f}")
     Console().print(table)
     return 0

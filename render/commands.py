@@ -57,12 +57,17 @@ def run_animate(args) -> int:
     stim = load_stimulus(args.spec, overrides=_overrides(args))
     times = frame_times(stim, args.frames, args.fps)
     res = render_animation(stim, args.out, times=times, mode=args.mode, fps=args.fps)
-    mean_render = sum(s.render_s for s in res.stats) / len(res.stats)
-    mean_total = sum(s.total_s for s in res.stats) / len(res.stats)
+    n = len(res.stats)
+
+    def mean(attr):
+        return sum(getattr(s, attr) for s in res.stats) / n
+
     _console().print(
-        f"{len(res.stats)} frames in {args.out} ({res.gif.name if res.gif else 'no GIF'}"
-        f"{', ' + res.movie.name if res.movie else ''}); {mean_total:.3f} s a frame, "
-        f"{mean_render:.3f} s of it in mi.render; {res.rebuilds} scene load(s)"
+        f"{n} frames in {args.out} ({res.gif.name if res.gif else 'no GIF'}"
+        f"{', ' + res.movie.name if res.movie else ''}); {mean('total_s'):.3f} s a frame: "
+        f"geometry {mean('geometry_s'):.3f}, Mitsuba {mean('mitsuba_s'):.3f} "
+        f"(render {mean('render_s'):.3f}), the rest {mean('harness_s') - mean('geometry_s'):.3f}; "
+        f"{res.rebuilds} scene load(s)"
     )
     return 0
 

@@ -41,9 +41,15 @@ def composite(linear_rgba: np.ndarray, background) -> np.ndarray:
 
 def write_png(path: Path, linear_rgb: np.ndarray, *, alpha=None, exposure_ev: float = 0.0, bits: int = 8) -> Path:
     """Write an sRGB PNG from linear RGB (h, w, 3); ``alpha`` (h, w) in [0, 1] is optional."""
+    img = encode_srgb(linear_rgb[..., :3], exposure_ev=exposure_ev, bits=bits)
+    return write_encoded_png(path, img, alpha=alpha)
+
+
+def write_encoded_png(path: Path, img: np.ndarray, *, alpha=None) -> Path:
+    """Write already-encoded sRGB code values (h, w, 3) of uint8 or uint16 as a PNG."""
     import imageio.v3 as iio
 
-    img = encode_srgb(linear_rgb[..., :3], exposure_ev=exposure_ev, bits=bits)
+    bits = 16 if img.dtype == np.uint16 else 8
     if alpha is not None:
         top = 2**bits - 1
         a = np.round(np.clip(alpha, 0, 1) * top).astype(img.dtype)[..., None]

@@ -382,7 +382,9 @@ def check_tears_outside_skin(face, tears, *, max_embed_mm: float = MAX_TEAR_EMBE
     (against the triangle's outward normal); see :func:`skin_penetration`.
     """
     for name, mesh in tears:
-        depth = skin_penetration(face.skin, np.asarray(mesh.vertices, np.float64))
+        depth = skin_penetration(face.skin, np.asarray(mesh.vertices, np.float64),
+                                 edges=np.asarray(mesh.edges_unique),
+                                 vertex_faces=face.skin_vertex_faces())
         worst = float(depth.max()) if len(depth) else 0.0
         if worst > max_embed_mm:
             n_bad = int(np.count_nonzero(depth > max_embed_mm))
@@ -392,7 +394,9 @@ def check_tears_outside_skin(face, tears, *, max_embed_mm: float = MAX_TEAR_EMBE
             )
 
 
-def skin_penetration(skin, points: np.ndarray, *, margin_mm: float = 3.0) -> np.ndarray:
+def skin_penetration(skin, points: np.ndarray, *, edges: np.ndarray | None = None,
+                     vertex_faces: tuple[np.ndarray, np.ndarray] | None = None,
+                     margin_mm: float = 3.0) -> np.ndarray:
     """How far (mm) each point lies inside ``skin``: (n,) >= 0, 0 for points outside.
 
     Exact: the closest point on the skin (:func:`fxgen.face.loading.closest_points_on_surface`,
@@ -400,24 +404,73 @@ def skin_penetration(skin, points: np.ndarray, *, margin_mm: float = 3.0) -> np.
     Only the skin triangles within ``margin_mm`` of the points' bounding box are searched (a
     point less than ``margin_mm`` inside the skin has its closest skin point among them), so a
     frame's check costs little on a large head; the whole skin is searched when none are near.
+
+    ``edges`` (pairs of point indices, e.g. a tear mesh's edges) makes it faster with the same
+    result. A point whose distance to the skin has a lower bound r > 0 has a ball of radius r
+    free of skin about it; two points joined by an edge shorter than the sum of their radii are
+    on the same side of the skin, so one exact closest-point search decides all the points of
+    such a connected set, and only points close to the skin (and sets found inside) are
+    searched point by point. ``vertex_faces`` (:meth:`fxgen.face.model.Face.skin_vertex_faces`)
+    finds the skin near the points without scanning every triangle.
     """
     import trimesh
 
-    from fxgen.face.loading import closest_points_on_surface
+    from fxgen.face.loading import surface_distance_lower_bound
 
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     verts = np.asarray(skin.vertices, np.float64)
     faces = np.asarray(skin.faces)
     if len(points):
         lo, hi = points.min(axis=0) - margin_mm, points.max(axis=0) + margin_mm
-        near = np.all((verts >= lo) & (verts <= hi), axis=1)
-        keep = near[faces].any(axis=1)
-        if keep.any():
+        near = np.flatnonzero((verts[:, 2] >= lo[2]) & (verts[:, 2] <= hi[2]))
+        near = near[np.all((verts[near] >= lo) & (verts[near] <= hi), axis=1)]
+        if vertex_faces is not None:
+            indptr, tris = vertex_faces
+            starts, counts = indptr[near], indptr[near + 1] - indptr[near]
+            offsets = np.repeat(starts - np.cumsum(counts) + counts, counts)
+            keep = np.unique(tris[offsets + np.arange(counts.sum())])
+        else:
+            is_near = np.zeros(len(verts), dtype=bool)
+            is_near[near] = True
+            keep = np.flatnonzero(is_near[faces].any(axis=1))
+        if len(keep):
             used, local = np.unique(faces[keep], return_inverse=True)
             skin = trimesh.Trimesh(verts[used], local.reshape(-1, 3), process=False)
-            verts, faces = skin.vertices, skin.faces
+    depth = np.zeros(len(points))
+    exact = np.ones(len(points), dtype=bool)
+    if edges is not None and len(points) and len(edges):
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+        free = np.maximum(surface_distance_lower_bound(skin, points), 0.0)
+        length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+        same = (length < free[edges[:, 0]] + free[edges[:, 1]]) & (free[edges] > 0).all(axis=1)
+        e = edges[same]
+        graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(points),) * 2)
+        _, label = connected_components(graph, directed=False)
+        far = free > 0
+        # One representative (the point farthest from the skin) per set of far points.
+        order = np.lexsort((-free, label))
+        first = order[np.r_[True, label[order][1:] != label[order][:-1]]]
+        reps = first[far[first]]
+        rep_depth = _exact_penetration(skin, points[reps])
+        inside_sets = np.zeros(label.max() + 1, dtype=bool)
+        inside_sets[label[reps]] = rep_depth > 0
+        exact = ~far | inside_sets[label]
+    if exact.any():
+        depth[exact] = _exact_penetration(skin, points[exact])
+    return depth
+
+
+def _exact_penetration(skin, points: np.ndarray) -> np.ndarray:
+    from fxgen.face.loading import closest_points_on_surface
+
+    if not len(points):
+        return np.zeros(0)
+    verts, faces = np.asarray(skin.vertices), np.asarray(skin.faces)
     closest, dist, tri = closest_points_on_surface(skin, points)
-    a, b, c = (np.asarray(verts)[np.asarray(faces)[tri, j]] for j in range(3))
+    a, b, c = (verts[faces[tri, j]] for j in range(3))
     normal = np.cross(b - a, c - a)
     side = np.einsum("ij,ij->i", points - closest, normal)
     return np.where(side < 0, dist, 0.0)

@@ -99,6 +99,33 @@ class _SurfaceIndex:
         self.eps = 1e-9 * max(float(np.abs(vertices[used]).max()), 1.0)
 
 
+def surface_index(mesh: trimesh.Trimesh) -> _SurfaceIndex:
+    """The mesh's triangle arrays and KD-trees (built once, kept in the mesh's cache)."""
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    return mesh_cached(
+        mesh,
+        "fxgen.surface_index",
+        lambda: _SurfaceIndex(np.asarray(mesh.vertices, dtype=np.float64), faces),
+    )
+
+
+def surface_distance_lower_bound(mesh: trimesh.Trimesh, points: np.ndarray, k: int = 8) -> np.ndarray:
+    """(n,) numbers no larger than each point's distance to the mesh's surface (may be < 0).
+
+    A triangle lies inside the sphere about its centroid of its own radius, so its distance
+    from a point is at least (distance to centroid - radius); the ``k`` nearest centroids are
+    taken one by one and every other triangle with the largest radius.
+    """
+    index = surface_index(mesh)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    k = int(min(k, len(index.centroids)))
+    dist, idx = index.centroid_tree.query(pts, k=k)
+    dist, idx = dist.reshape(len(pts), k), idx.reshape(len(pts), k)
+    near = (dist - index.radii[idx]).min(axis=1)
+    rest = dist[:, -1] - index.max_radius if k < len(index.centroids) else np.inf
+    return np.minimum(near, rest) - index.eps
+
+
 def closest_points_on_surface(
     mesh: trimesh.Trimesh, points: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -132,11 +159,7 @@ def closest_points_on_surface(
     n = len(pts)
     if n == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=np.int64)
-    index = mesh_cached(
-        mesh,
-        "fxgen.surface_index",
-        lambda: _SurfaceIndex(np.asarray(mesh.vertices, dtype=np.float64), faces),
-    )
+    index = surface_index(mesh)
     eps = index.eps
     bound, _ = index.vertex_tree.query(pts)  # >= distance to the surface
 

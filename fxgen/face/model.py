@@ -92,6 +92,7 @@ class Face:
         object.__setattr__(self, "landmarks", MappingProxyType(lm))
         object.__setattr__(self, "parts", MappingProxyType(dict(self.parts)))
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
+        object.__setattr__(self, "_topology", {})
 
     def landmark(self, name: str) -> np.ndarray:
         """The landmark ``name`` as a (3,) array; :class:`MissingLandmarkError` if absent."""
@@ -118,4 +119,17 @@ class Face:
         skin = trimesh.Trimesh(
             vertices=np.asarray(vertices, dtype=np.float64), faces=self.skin.faces, process=False
         )
-        return Face(skin, self.landmarks, self.parts, self.skin_tone, self.source, self.params)
+        moved = Face(skin, self.landmarks, self.parts, self.skin_tone, self.source, self.params)
+        object.__setattr__(moved, "_topology", self._topology)  # same faces: share what depends on them
+        return moved
+
+    def skin_vertex_faces(self) -> tuple[np.ndarray, np.ndarray]:
+        """The skin's vertex-to-triangle incidence as CSR arrays ``(indptr, triangles)``: the
+        triangles touching vertex ``v`` are ``triangles[indptr[v]:indptr[v + 1]]``. Built once
+        and shared by every :meth:`with_skin_vertices` copy (they have the same triangles)."""
+        if "vertex_faces" not in self._topology:
+            faces = np.asarray(self.skin.faces, dtype=np.int64).ravel()
+            order = np.argsort(faces, kind="stable")
+            indptr = np.searchsorted(faces[order], np.arange(len(self.skin.vertices) + 1))
+            self._topology["vertex_faces"] = (indptr, order // 3)
+        return self._topology["vertex_faces"]

@@ -206,3 +206,29 @@ def test_skin_penetration_cropped_search_equals_whole_skin():
     whole = skin_penetration(skin, pts, margin_mm=1e6)
     assert np.allclose(cropped, whole, atol=1e-9)
     assert (cropped > 0).any() and (cropped == 0).any()
+
+
+def test_skin_penetration_with_edges_equals_point_by_point():
+    """Deciding whole far-from-skin sets of a tear by one search gives the point-by-point
+    answer: for drops outside, drops straddling the skin and drops sunk deep inside it."""
+    import trimesh
+
+    from fxgen.face.model import Face
+    from render.stimulus import skin_penetration
+
+    skin = trimesh.creation.icosphere(subdivisions=5, radius=90.0)
+    cases = {"outside": 94.0, "straddling": 90.5, "sunk": 84.0}
+    seen = {}
+    for name, height in cases.items():
+        drop = trimesh.creation.icosphere(subdivisions=3, radius=3.0)
+        drop.apply_translation([0.0, 0.0, height])
+        fast = skin_penetration(skin, drop.vertices, edges=drop.edges_unique)
+        slow = skin_penetration(skin, drop.vertices)
+        indexed = skin_penetration(skin, drop.vertices, edges=drop.edges_unique,
+                                   vertex_faces=Face(skin, {}).skin_vertex_faces())
+        assert np.array_equal(fast, slow), name
+        assert np.array_equal(indexed, slow), name
+        seen[name] = (int((slow > 0).sum()), len(slow))
+    assert seen["outside"][0] == 0
+    assert 0 < seen["straddling"][0] < seen["straddling"][1]
+    assert seen["sunk"][0] == seen["sunk"][1]
