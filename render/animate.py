@@ -12,10 +12,12 @@ scene rebuilt, with ``mi.load_dict``. ``mode="rebuild"`` rebuilds every frame (f
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import resource
 import time as _time
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -144,56 +146,61 @@ class InPlaceScene:
         return False
 
 
-def write_movie(frames: list[np.ndarray], path: Path, fps: float) -> Path | None:
-    """MP4 (H.264 via imageio-ffmpeg, if installed) or GIF (pillow), by ``path``'s suffix."""
-    import imageio.v2 as iio2
+def write_movie(frames, path: Path, fps: float) -> Path | None:
+    """MP4 (H.264 via imageio-ffmpeg, if installed) or GIF (pillow), by ``path``'s suffix.
+
+    ``frames``: any iterable of (h, w, 3) uint8 images; an MP4 is written frame by frame, so a
+    generator (e.g. reading frames back from disk) keeps only one frame in memory.
+    """
     import imageio.v3 as iio
 
     path = Path(path)
     if path.suffix == ".gif":
         with atomic_path(path) as tmp:
-            iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
+            iio.imwrite(tmp, np.stack(list(frames)), extension=".gif", duration=1000.0 / fps, loop=0)
         return path
-    try:
-        import imageio_ffmpeg  # noqa: F401
-    except ImportError:
+    if not _has_ffmpeg():
         log.warning("imageio-ffmpeg is not installed: no %s (pip install imageio-ffmpeg)", path.name)
         return None
-    with atomic_path(path) as tmp:
-        w = iio2.get_writer(str(tmp), format="FFMPEG", fps=fps, codec="libx264", quality=8,
-                            macro_block_size=2, pixelformat="yuv420p")
+    with atomic_path(path) as tmp, _mp4_writer(tmp, fps) as append:
         for f in frames:
-            w.append_data(f[..., :3])
-        w.close()
+            append(f)
     return path
 
 
-def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25.0,
-                     write_frames: bool = True, movie: bool = True, source=None,
-                     variant: str | None = None) -> AnimationResult:
-    """Render ``stim`` at ``times`` (default its own) into ``out_dir``.
+def _has_ffmpeg() -> bool:
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
-    Writes ``frames/frame_NNNN.png`` (display sRGB), ``animation.gif`` (and ``animation.mp4``
-    where imageio-ffmpeg is installed) and ``animation.json`` with per-frame timings and RSS.
-    ``source`` may be any object with ``at(time) -> FrameGeometry`` (default: the stimulus's).
-    """
+
+@contextmanager
+def _mp4_writer(path: Path, fps: float):
+    """An ``append(frame)`` that streams (h, w, 3) uint8 frames into an H.264 MP4 at ``path``."""
+    import imageio.v2 as iio2
+
+    w = iio2.get_writer(str(path), format="FFMPEG", fps=fps, codec="libx264", quality=8,
+                        macro_block_size=2, pixelformat="yuv420p")
+    try:
+        yield lambda f: w.append_data(np.ascontiguousarray(f[..., :3]))
+    finally:
+        w.close()
+
+
+def _display_8bit(srgb: np.ndarray) -> np.ndarray:
+    return srgb if srgb.dtype == np.uint8 else np.round(srgb / 257.0).astype(np.uint8)
+
+
+def _render_frames(stim, source, times, mode, settings, out_dir, res, on_frame, *, write_frames):
+    """The frame loop of :func:`render_animation` (its statistics go into ``res.stats``);
+    ``on_frame`` (or None) receives each frame's display image."""
     from render import imageio
     from render.scene import load_scene
-    from render.stimulus import GeometrySource, check_tears_outside_skin, render_image, stimulus_scene_dict
-    from render.variants import use_variant
+    from render.stimulus import check_tears_outside_skin, render_image, stimulus_scene_dict
 
-    if mode not in MODES:
-        from fxgen.errors import InputError
-
-        raise InputError(f"unknown animation mode {mode!r}; valid: {', '.join(MODES)}")
-    choice = use_variant(variant or stim.settings.variant)
-    settings = stim.settings
-    source = source or GeometrySource(stim)
-    times = [float(t) for t in (stim.spec.times if times is None else times)]
-    out_dir = Path(out_dir)
-    res = AnimationResult(out_dir)
-    pngs = []
-    live = None
+    live = None  # the in-place scene
     for i, t in enumerate(times):
         s0 = _time.perf_counter()
         geo = source.at(t)
@@ -218,24 +225,83 @@ def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: f
         res.rebuilds += int(rebuilt)
         img, render_s = render_image(scene, settings)
         s4 = _time.perf_counter()
-        if movie or write_frames:
+        if on_frame is not None or write_frames:
             # encode_srgb maps NaN to 0 (none should occur; render_stimulus counts them).
             linear = imageio.composite(img, settings.background)
             srgb = imageio.encode_srgb(linear, exposure_ev=settings.exposure_ev,
                                        bits=settings.png_bits)
-            if movie:
-                pngs.append(srgb if srgb.dtype == np.uint8 else np.round(srgb / 257.0).astype(np.uint8))
+            if on_frame is not None:
+                on_frame(_display_8bit(srgb))
             if write_frames:
                 path = out_dir / "frames" / f"frame_{i:04d}.png"
-                imageio.write_encoded_png(path, srgb)
+                imageio.write_encoded_png(path, srgb, compress_level=1)
                 res.frames.append(path)
+        del scene, geo
+        gc.collect()  # this frame's garbage (see render_animation)
         s5 = _time.perf_counter()
         res.stats.append(FrameStats(t, s1 - s0, s2 - s1, upload_s, update_s, render_s, s5 - s4,
                                     rebuilt, rss_mb()))
-        del scene
-    if movie and pngs:
-        res.gif = write_movie(pngs, out_dir / "animation.gif", fps)
-        res.movie = write_movie(pngs, out_dir / "animation.mp4", fps)
+
+
+def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25.0,
+                     write_frames: bool = True, movie: bool = True, source=None,
+                     variant: str | None = None) -> AnimationResult:
+    """Render ``stim`` at ``times`` (default its own) into ``out_dir``.
+
+    Writes ``frames/frame_NNNN.png`` (display sRGB), ``animation.gif`` (and ``animation.mp4``
+    where imageio-ffmpeg is installed) and ``animation.json`` with per-frame timings and RSS.
+    ``source`` may be any object with ``at(time) -> FrameGeometry`` (default: the stimulus's).
+    """
+    from render.stimulus import GeometrySource
+    from render.variants import use_variant
+
+    if mode not in MODES:
+        from fxgen.errors import InputError
+
+        raise InputError(f"unknown animation mode {mode!r}; valid: {', '.join(MODES)}")
+    choice = use_variant(variant or stim.settings.variant)
+    settings = stim.settings
+    source = source or GeometrySource(stim)
+    times = [float(t) for t in (stim.spec.times if times is None else times)]
+    out_dir = Path(out_dir)
+    res = AnimationResult(out_dir)
+    # Memory stays flat however many frames: the MP4 is streamed as frames arrive and the GIF
+    # is made afterwards from the frames on disk (kept in memory only without write_frames).
+    kept = []
+    with ExitStack() as stack:
+        on_frame = None
+        if movie:
+            appends = [] if write_frames else [kept.append]
+            if _has_ffmpeg():
+                mp4_tmp = stack.enter_context(atomic_path(out_dir / "animation.mp4"))
+                appends.append(stack.enter_context(_mp4_writer(mp4_tmp, fps)))
+            if appends:
+                def on_frame(frame):
+                    for append in appends:
+                        append(frame)
+        # Each frame's meshes (trimesh objects refer to themselves through their caches) are
+        # reference cycles that only a full collection frees, and full collections are rare
+        # in a process this size: memory would creep up by a few MiB every 100 frames. So the
+        # objects alive before the loop are frozen out of the collector and each frame ends
+        # with a collection, which then costs well under a millisecond.
+        gc.collect()
+        gc.freeze()
+        try:
+            _render_frames(stim, source, times, mode, settings, out_dir, res, on_frame,
+                           write_frames=write_frames)
+        finally:
+            gc.unfreeze()
+    if movie and res.stats:
+        res.movie = out_dir / "animation.mp4" if _has_ffmpeg() else None
+        if res.movie is None:
+            log.warning("imageio-ffmpeg is not installed: no animation.mp4 (pip install imageio-ffmpeg)")
+        if write_frames:
+            from render.imageio import read_png
+
+            frames = (_display_8bit(read_png(f)) for f in res.frames)
+        else:
+            frames = kept
+        res.gif = write_movie(frames, out_dir / "animation.gif", fps)
     info = {
         "stimulus_id": stim.id, "variant": choice.variant, "mode": mode, "fps": fps,
         "rebuilds": res.rebuilds, "spec": stim.full,

@@ -106,7 +106,7 @@ def bench(quick: bool = False) -> dict:
             times = np.linspace(0.0, 1.0, n)
             out = tmp / f"{mode}_{res[0]}"
             r = render_animation(stim, out, times=times, mode=mode, source=src,
-                                 write_frames=False, movie=False)
+                                 write_frames=True, movie=False)
             rows.append(_summary(mode, res, spp, r.stats, n))
             rss[f"{mode}_{res[0]}"] = [round(s.rss_mb, 1) for s in r.stats]
         # mitsuba command line: export each frame (XML + PLY) and run the renderer on it.
@@ -155,7 +155,7 @@ def write_report(data: dict, out_dir: Path) -> tuple[Path, Path]:
         "Mitsuba bringing the scene up to date (`params.update()`, whose Embree BVH rebuild covers",
         "every mesh, or `mi.load_dict`); *geometry* is building the frame's meshes (here the",
         "benchmark's own deforming egg and drop); *check* the tear-in-skin test; *upload* copying",
-        "arrays into Mitsuba; *write* encoding the frame. *Harness overhead* is everything that is",
+        "arrays into Mitsuba; *write* encoding and writing the frame's PNG. *Harness overhead* is everything that is",
         "not Mitsuba (geometry + check + upload + write) over Mitsuba's time (update + render).", "",
         "| mode | resolution | spp | frames | s / frame | render | update | geometry | check | upload | write | harness overhead | outside mi.render | first frame s |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -199,7 +199,7 @@ def memory_run(out: Path, frames: int = 300) -> list[float]:
     src.at(0.0).tears[0][1].export(drop_path)
     stim = _stim(face, (128, 128), 4, str(drop_path))
     r = render_animation(stim, tmp / "o", times=np.linspace(0.0, 1.0, frames), mode="inplace",
-                         source=src, write_frames=False, movie=False)
+                         source=src, write_frames=True, movie=True)
     rss = [s.rss_mb for s in r.stats]
     step = max(1, frames // 10)
     marks = sorted({*range(0, frames, step), frames - 1})
@@ -213,7 +213,8 @@ def memory_run(out: Path, frames: int = 300) -> list[float]:
     lines = [
         "# Memory over a long in-place animation", "",
         f"Variant `{choice.variant}`; {frames} frames, 128x128, 4 spp, 81920-triangle egg plus a "
-        f"drop that changes topology (642 to 2562 vertices) at t = 0.5 (frame {half}).", "",
+        f"drop that changes topology (642 to 2562 vertices) at t = 0.5 (frame {half}); every frame "
+        "written as a PNG and streamed into the MP4, as `fxgen animate` does.", "",
         "| frame | " + " | ".join(str(k) for k in marks) + " |",
         "|---|" + "---|" * len(marks),
         "| RSS MiB | " + " | ".join(f"{rss[k]:.0f}" for k in marks) + " |", "",

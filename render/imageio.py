@@ -9,6 +9,7 @@ encode with the sRGB transfer function (IEC 61966-2-1), quantise with rounding.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 from typing import Mapping
 
@@ -17,20 +18,36 @@ import numpy as np
 from fxgen.fileio import atomic_path
 
 
-def encode_srgb(linear: np.ndarray, *, exposure_ev: float = 0.0, bits: int = 8) -> np.ndarray:
-    """Linear RGB -> integer sRGB code values (uint8 or uint16)."""
+def _colour():
     import warnings
 
     with warnings.catch_warnings():  # colour warns that matplotlib is absent; we never plot
         warnings.simplefilter("ignore")
         import colour
+    return colour
 
+
+@lru_cache(maxsize=2)
+def _code_thresholds(bits: int) -> np.ndarray:
+    """The linear values at which the sRGB code value steps up: code ``k`` (k >= 1) covers
+    linear values from ``decode((k - 0.5) / top)`` on, by colour-science's sRGB decoding."""
+    top = 2**bits - 1
+    return _colour().cctf_decoding((np.arange(top) + 0.5) / top, function="sRGB")
+
+
+def encode_srgb(linear: np.ndarray, *, exposure_ev: float = 0.0, bits: int = 8) -> np.ndarray:
+    """Linear RGB -> integer sRGB code values (uint8 or uint16).
+
+    The same as ``round(colour.cctf_encoding(x, function="sRGB") * (2**bits - 1))`` on the
+    exposed, clipped values (NaN as 0), computed by looking each value up among the code
+    values' linear thresholds (:func:`_code_thresholds`): ten times faster, which matters once
+    a frame.
+    """
     if bits not in (8, 16):
         raise ValueError(f"bits must be 8 or 16, got {bits}")
     scaled = np.clip(np.nan_to_num(np.asarray(linear, np.float64)) * 2.0**exposure_ev, 0.0, 1.0)
-    encoded = colour.cctf_encoding(scaled, function="sRGB")
-    top = 2**bits - 1
-    return np.round(encoded * top).astype(np.uint8 if bits == 8 else np.uint16)
+    codes = np.searchsorted(_code_thresholds(bits), scaled, side="right")
+    return codes.astype(np.uint8 if bits == 8 else np.uint16)
 
 
 def composite(linear_rgba: np.ndarray, background) -> np.ndarray:
@@ -45,18 +62,43 @@ def write_png(path: Path, linear_rgb: np.ndarray, *, alpha=None, exposure_ev: fl
     return write_encoded_png(path, img, alpha=alpha)
 
 
-def write_encoded_png(path: Path, img: np.ndarray, *, alpha=None) -> Path:
-    """Write already-encoded sRGB code values (h, w, 3) of uint8 or uint16 as a PNG."""
+def write_encoded_png(path: Path, img: np.ndarray, *, alpha=None, compress_level: int = 6) -> Path:
+    """Write already-encoded sRGB code values (h, w, 3) of uint8 or uint16 as a PNG.
+
+    8-bit images go through Pillow (imageio); 16-bit ones through pypng, because Pillow has no
+    16-bit RGB mode. ``compress_level`` (zlib, 0-9) trades size for time only: 1 writes a
+    256x256 frame in about 5 ms instead of 25 ms, for a file about a fifth larger.
+    """
     import imageio.v3 as iio
 
+    if img.dtype not in (np.uint8, np.uint16) or img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"expected (h, w, 3) uint8 or uint16 code values, got {img.shape} {img.dtype}")
     bits = 16 if img.dtype == np.uint16 else 8
     if alpha is not None:
         top = 2**bits - 1
         a = np.round(np.clip(alpha, 0, 1) * top).astype(img.dtype)[..., None]
         img = np.concatenate([img, a], axis=-1)
     with atomic_path(path) as tmp:
-        iio.imwrite(tmp, img, extension=".png")
+        if bits == 8:
+            iio.imwrite(tmp, img, extension=".png", compress_level=compress_level)
+        else:
+            import png
+
+            h, w, c = img.shape
+            writer = png.Writer(w, h, greyscale=False, alpha=c == 4, bitdepth=16,
+                                compression=compress_level)
+            with open(tmp, "wb") as fh:
+                writer.write_array(fh, np.ascontiguousarray(img).ravel())
     return Path(path)
+
+
+def read_png(path: Path) -> np.ndarray:
+    """A PNG's code values as (h, w, channels) uint8 or uint16, 16-bit kept (pypng)."""
+    import png
+
+    w, h, rows, info = png.Reader(filename=str(path)).asDirect()
+    dtype = np.uint16 if info["bitdepth"] > 8 else np.uint8
+    return np.vstack([np.asarray(r, dtype=dtype) for r in rows]).reshape(h, w, info["planes"])
 
 
 def write_exr(path: Path, channels: Mapping[str, np.ndarray], header: Mapping[str, str] | None = None) -> Path:

@@ -93,6 +93,7 @@ class Face:
         object.__setattr__(self, "parts", MappingProxyType(dict(self.parts)))
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
         object.__setattr__(self, "_topology", {})
+        object.__setattr__(self, "_memo", {})
 
     def landmark(self, name: str) -> np.ndarray:
         """The landmark ``name`` as a (3,) array; :class:`MissingLandmarkError` if absent."""
@@ -122,6 +123,13 @@ class Face:
         moved = Face(skin, self.landmarks, self.parts, self.skin_tone, self.source, self.params)
         object.__setattr__(moved, "_topology", self._topology)  # same faces: share what depends on them
         return moved
+
+    def memo(self, key, build):
+        """``build()``, computed once for this face (values that depend on its exact vertex
+        positions, e.g. a tear's path, shared by every frame that uses this face)."""
+        if key not in self._memo:
+            self._memo[key] = build()
+        return self._memo[key]
 
     def skin_vertex_faces(self) -> tuple[np.ndarray, np.ndarray]:
         """The skin's vertex-to-triangle incidence as CSR arrays ``(indptr, triangles)``: the

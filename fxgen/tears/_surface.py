@@ -48,9 +48,12 @@ class SkinPatch:
         self.faces = allf[self.face_ids]
         if len(self.faces) == 0:
             raise InputError("the skin has no triangles near the requested feature")
-        self.normals = (
-            vertex_normals(self.vertices, self.faces) if normals is None else np.asarray(normals)
-        )
+        if normals is None:  # from the patch's own vertices: the same sums, far less work
+            used, local = np.unique(self.faces, return_inverse=True)
+            self.normals = np.zeros_like(self.vertices)
+            self.normals[used] = vertex_normals(self.vertices[used], local.reshape(-1, 3))
+        else:
+            self.normals = np.asarray(normals)
         self.triangles = self.vertices[self.faces]
         self.centroids = self.triangles.mean(axis=1)
         self.radii = np.linalg.norm(self.triangles - self.centroids[:, None], axis=2).max(axis=1)

@@ -188,6 +188,8 @@ def _finish(points, normals) -> TearPath:
     keep = np.r_[True, seg > 1e-9]
     pts, nrm = pts[keep], np.asarray(normals)[keep]
     cum = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    for a in (pts, nrm, cum):
+        a.setflags(write=False)  # memoised per face (tear_path): shared by every frame
     return TearPath(pts, nrm, cum)
 
 
@@ -296,7 +298,10 @@ def tear_path(face: Face, spec: TearSpec) -> TearPath:
     InputError
         A user path leaves the face or runs uphill; the skin at the start is not downhill.
     """
-    return _user_path(face, spec) if spec.path is not None else _trace_downhill(face, spec)
+    return face.memo(
+        ("tear_path", spec.model_dump_json()),
+        lambda: _user_path(face, spec) if spec.path is not None else _trace_downhill(face, spec),
+    )
 
 
 # ------------------------------------------------------------------------ polyline geometry

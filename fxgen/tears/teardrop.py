@@ -229,6 +229,32 @@ def _push_clear(patch, pts, base, normal, push, clearance, anchor_name) -> float
     )
 
 
+def _hang_point(face: Face, spec: TearSpec) -> np.ndarray:
+    """The anchor snapped to the skin and pushed out along its normal until every shape the
+    drop takes while attached clears the skin by ``clearance_mm``."""
+    d, tm = spec.drop, spec.timing
+    anchor = face.landmark(spec.anchor)
+    verts = np.asarray(face.skin.vertices, dtype=np.float64)
+    t_det = tm.paper_t(tm.onset + d.detach_after_s)
+    reach = (d.beta + d.lam) * t_det + d.alpha / (2 * tm.t0) + MAX_PUSH_MM
+    patch = SkinPatch(verts, face.skin.faces, crop_faces(verts, face.skin.faces, anchor - reach, anchor + reach))
+    cp, _, tri, bary = patch.closest(anchor[None])
+    normal = patch.normal_at(tri, bary)[0]
+    base = cp[0]
+    # First with coarse drops (cheap), then checked and finished with the real resolution.
+    times = np.linspace(tm.onset, tm.onset + d.detach_after_s, _HANG_SAMPLES)
+    push = d.clearance_mm
+    for res in (_COARSE_RESOLUTION, d.resolution):
+        pts = np.vstack([
+            teardrop_vertices(tm.paper_t(x), alpha=d.alpha, beta=d.beta, lam=d.lam, resolution=res)
+            for x in times
+        ]) @ DROP_TO_WORLD.T
+        push = _push_clear(patch, pts, base, normal, push, d.clearance_mm, spec.anchor)
+    hang = base + push * normal
+    hang.setflags(write=False)  # memoised per face: shared by every frame
+    return hang
+
+
 def drip_state(face: Face, spec: TearSpec, time: float) -> DripState:
     """The drip's paper time, hang point and fall at animation ``time`` (see :func:`place_teardrop`)."""
     if spec.kind != "drip":
@@ -240,23 +266,8 @@ def drip_state(face: Face, spec: TearSpec, time: float) -> DripState:
     t = tm.paper_t(time)
     verts = np.asarray(face.skin.vertices, dtype=np.float64)
     t_det = tm.paper_t(tm.onset + d.detach_after_s)
-    reach = (d.beta + d.lam) * t_det + d.alpha / (2 * tm.t0) + MAX_PUSH_MM
-    patch = SkinPatch(verts, face.skin.faces, crop_faces(verts, face.skin.faces, anchor - reach, anchor + reach))
-    cp, _, tri, bary = patch.closest(anchor[None])
-    normal = patch.normal_at(tri, bary)[0]
-    base = cp[0]
-
-    # Push the hang point out along the normal until every hang-phase shape clears the skin:
-    # first with coarse drops (cheap), then checked and finished with the real resolution.
-    times = np.linspace(tm.onset, tm.onset + d.detach_after_s, _HANG_SAMPLES)
-    push = d.clearance_mm
-    for res in (_COARSE_RESOLUTION, d.resolution):
-        pts = np.vstack([
-            teardrop_vertices(tm.paper_t(x), alpha=d.alpha, beta=d.beta, lam=d.lam, resolution=res)
-            for x in times
-        ]) @ DROP_TO_WORLD.T
-        push = _push_clear(patch, pts, base, normal, push, d.clearance_mm, spec.anchor)
-    hang = base + push * normal
+    # The hang point depends on the face and the spec only: found once per face.
+    hang = face.memo(("drip_hang", spec.model_dump_json()), lambda: _hang_point(face, spec))
 
     tau = float(time) - tm.onset - d.detach_after_s
     attached = tau <= 0

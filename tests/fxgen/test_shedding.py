@@ -322,3 +322,22 @@ def test11_bad_inputs(head):
         shedding_tear(bare, SPEC, 0.5)
     with pytest.raises(InputError, match="kind"):
         shedding_tear(face, TearSpec(kind="drip"), 0.5)
+
+
+def test12_path_traced_once_per_face(head, monkeypatch):
+    """A frame's tear mesh and wetness, and later frames on the same face, share one traced
+    path; it equals the path traced on a fresh copy of the face."""
+    import fxgen.tears.shedding as sh
+
+    face, _ = head
+    copy = face.with_skin_vertices(np.asarray(face.skin.vertices))
+    calls = []
+    real = sh._trace_downhill
+    monkeypatch.setattr(sh, "_trace_downhill", lambda f, s: calls.append(f) or real(f, s))
+    for t in (0.4, 0.8):
+        shedding_tear(copy, SPEC, t)
+        skin_wetness(copy, [SPEC], t)
+    assert calls == [copy]
+    fresh = face.with_skin_vertices(np.asarray(face.skin.vertices))
+    assert np.array_equal(tear_path(fresh, SPEC).points, tear_path(copy, SPEC).points)
+    assert len(calls) == 2

@@ -124,3 +124,25 @@ def test09_scenes_dir_override(tmp_path, monkeypatch):
     (tmp_path / "tears" / "mine.toml").write_text('kind = "drip"\nname = "mine"\n')
     monkeypatch.setenv("FXGEN_SCENES_DIR", str(tmp_path))
     assert load_tear("mine").label == "mine"
+
+
+def test10_hang_point_found_once_per_face_and_anew_for_a_moved_face(head, monkeypatch):
+    """The clearance search runs once per face however many frames use it; a face with moved
+    skin gets its own search, whose answer equals a search on a fresh copy."""
+    import importlib
+
+    td = importlib.import_module("fxgen.tears.teardrop")  # fxgen.tears.teardrop is also a function
+    face, _ = head
+    spec = load_tear("drip_left")
+    calls = []
+    real = td._hang_point
+    monkeypatch.setattr(td, "_hang_point", lambda f, s: calls.append(f) or real(f, s))
+    first = [drip_state(face, spec, t).hang_point for t in (0.0, 0.1, 0.2)]
+    assert len(calls) <= 1
+    v = np.asarray(face.skin.vertices)
+    moved = face.with_skin_vertices(v + [0.0, 0.0, 1.0])
+    again = drip_state(moved, spec, 0.1).hang_point
+    assert calls[-1] is moved
+    assert not np.allclose(again, first[0])  # searched on the moved skin (landmarks stay put)
+    fresh = face.with_skin_vertices(v)
+    assert np.array_equal(drip_state(fresh, spec, 0.1).hang_point, first[1])

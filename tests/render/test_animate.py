@@ -37,6 +37,11 @@ def test01_inplace_frames_equal_rebuilt_frames_and_memory_stays_flat(tmp_path, v
     live = render_animation(stim, tmp_path / "inplace", times=times, source=src)
     assert live.rebuilds == 1  # loaded once; the drop's vertex count changed in place
     assert live.gif.is_file() and len(iio.imread(live.gif, index=None)) == 30
+    import imageio.v2 as iio2
+
+    reader = iio2.get_reader(str(live.movie), format="FFMPEG")  # streamed frame by frame
+    assert reader.count_frames() == 30
+    reader.close()
     rss = [s.rss_mb for s in live.stats]
     assert rss[-1] - rss[5] < 40.0, rss
     picks = [0, 14, 15, 29]

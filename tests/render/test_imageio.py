@@ -51,3 +51,32 @@ def test06_composite_over_background():
     rgba[0, 0] = [0.5, 0.5, 0.5, 1.0]
     out = imageio.composite(rgba, (0.2, 0.2, 0.2))
     assert out[0, 0] == pytest.approx([0.5] * 3) and out[0, 1] == pytest.approx([0.2] * 3)
+
+
+def test_encoding_equals_colour_science_on_random_values():
+    """The threshold lookup gives colour-science's sRGB encoding, rounded, at 8 and 16 bits."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import colour
+
+    rng = np.random.default_rng(7)
+    lin = np.concatenate([rng.uniform(-0.1, 1.2, 200_000), rng.uniform(0.0, 0.004, 20_000)])
+    for bits in (8, 16):
+        top = 2**bits - 1
+        ref = np.round(colour.cctf_encoding(np.clip(lin, 0, 1), function="sRGB") * top)
+        assert np.array_equal(imageio.encode_srgb(lin, bits=bits), ref.astype(np.int64)), bits
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_png_keeps_every_bit_at_8_and_16_bits(tmp_path, bits):
+    rng = np.random.default_rng(bits)
+    lin = rng.random((9, 7, 3))
+    alpha = rng.random((9, 7))
+    path = imageio.write_png(tmp_path / "x.png", lin, alpha=alpha, bits=bits)
+    back = imageio.read_png(path)
+    assert back.dtype == (np.uint16 if bits == 16 else np.uint8)
+    assert np.array_equal(back[..., :3], imageio.encode_srgb(lin, bits=bits))
+    top = 2**bits - 1
+    assert np.array_equal(back[..., 3], np.round(alpha * top).astype(back.dtype))
