@@ -17,6 +17,7 @@ import json
 import logging
 import resource
 import time as _time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -195,52 +196,71 @@ def _display_8bit(srgb: np.ndarray) -> np.ndarray:
 
 def _render_frames(stim, source, times, mode, settings, out_dir, res, on_frame, *, write_frames):
     """The frame loop of :func:`render_animation` (its statistics go into ``res.stats``);
-    ``on_frame`` (or None) receives each frame's display image."""
+    ``on_frame`` (or None) receives each frame's display image.
+
+    PNGs are compressed and written on a second thread (zlib lets go of the GIL) while the
+    next frame is built and rendered: one write in flight at a time, its errors re-raised here.
+    """
+    live = None  # the in-place scene
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="fxgen-png") as writer:
+        pending = None
+        for i, t in enumerate(times):
+            live, pending = _render_frame(i, t, stim, source, mode, settings, out_dir, res,
+                                          on_frame, write_frames, writer, pending, live)
+        if pending is not None:
+            pending.result()
+
+
+def _render_frame(i, t, stim, source, mode, settings, out_dir, res, on_frame, write_frames,
+                  writer, pending, live):
+    """One frame of :func:`_render_frames`: returns the live scene and the frame's PNG write."""
     from render import imageio
     from render.scene import load_scene
     from render.stimulus import check_tears_outside_skin, render_image, stimulus_scene_dict
 
-    live = None  # the in-place scene
-    for i, t in enumerate(times):
-        s0 = _time.perf_counter()
-        geo = source.at(t)
-        s1 = _time.perf_counter()
-        check_tears_outside_skin(geo.face, geo.tears)
-        s2 = _time.perf_counter()
-        if mode == "rebuild" or live is None:
-            scene_dict = stimulus_scene_dict(stim, geo, with_tear=True)
-            s3 = _time.perf_counter()
-            if mode == "rebuild":
-                live = None
-                scene = load_scene(scene_dict)
-            else:
-                live = InPlaceScene(stim, geo, scene_dict=scene_dict)
-                scene = live.scene
-            upload_s, update_s = s3 - s2, _time.perf_counter() - s3
-            rebuilt = True
+    s0 = _time.perf_counter()
+    geo = source.at(t)
+    s1 = _time.perf_counter()
+    check_tears_outside_skin(geo.face, geo.tears)
+    s2 = _time.perf_counter()
+    if mode == "rebuild" or live is None:
+        scene_dict = stimulus_scene_dict(stim, geo, with_tear=True)
+        s3 = _time.perf_counter()
+        if mode == "rebuild":
+            live = None
+            scene = load_scene(scene_dict)
         else:
-            rebuilt = live.update(geo)
+            live = InPlaceScene(stim, geo, scene_dict=scene_dict)
             scene = live.scene
-            upload_s, update_s = live.upload_s, live.update_s
-        res.rebuilds += int(rebuilt)
-        img, render_s = render_image(scene, settings)
-        s4 = _time.perf_counter()
-        if on_frame is not None or write_frames:
-            # encode_srgb maps NaN to 0 (none should occur; render_stimulus counts them).
-            linear = imageio.composite(img, settings.background)
-            srgb = imageio.encode_srgb(linear, exposure_ev=settings.exposure_ev,
-                                       bits=settings.png_bits)
-            if on_frame is not None:
-                on_frame(_display_8bit(srgb))
-            if write_frames:
-                path = out_dir / "frames" / f"frame_{i:04d}.png"
-                imageio.write_encoded_png(path, srgb, compress_level=1)
-                res.frames.append(path)
-        del scene, geo
-        gc.collect()  # this frame's garbage (see render_animation)
-        s5 = _time.perf_counter()
-        res.stats.append(FrameStats(t, s1 - s0, s2 - s1, upload_s, update_s, render_s, s5 - s4,
-                                    rebuilt, rss_mb()))
+        upload_s, update_s = s3 - s2, _time.perf_counter() - s3
+        rebuilt = True
+    else:
+        rebuilt = live.update(geo)
+        scene = live.scene
+        upload_s, update_s = live.upload_s, live.update_s
+    res.rebuilds += int(rebuilt)
+    img, render_s = render_image(scene, settings)
+    s4 = _time.perf_counter()
+    if on_frame is not None or write_frames:
+        # encode_srgb maps NaN to 0 (none should occur; render_stimulus counts them).
+        linear = imageio.composite(img, settings.background)
+        srgb = imageio.encode_srgb(linear, exposure_ev=settings.exposure_ev, bits=settings.png_bits)
+        if on_frame is not None:
+            on_frame(_display_8bit(srgb))
+        if write_frames:
+            path = out_dir / "frames" / f"frame_{i:04d}.png"
+            if pending is not None:
+                pending.result()
+            pending = writer.submit(imageio.write_encoded_png, path, srgb, compress_level=1)
+            res.frames.append(path)
+    del scene, geo
+    gc.collect()  # this frame's garbage (see render_animation)
+    if rebuilt and mode == "inplace":
+        gc.freeze()  # the scene just loaded lives on: keep it out of every later collection
+    s5 = _time.perf_counter()
+    res.stats.append(FrameStats(t, s1 - s0, s2 - s1, upload_s, update_s, render_s, s5 - s4,
+                                rebuilt, rss_mb()))
+    return live, pending
 
 
 def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25.0,

@@ -39,15 +39,22 @@ def encode_srgb(linear: np.ndarray, *, exposure_ev: float = 0.0, bits: int = 8) 
     """Linear RGB -> integer sRGB code values (uint8 or uint16).
 
     The same as ``round(colour.cctf_encoding(x, function="sRGB") * (2**bits - 1))`` on the
-    exposed, clipped values (NaN as 0), computed by looking each value up among the code
-    values' linear thresholds (:func:`_code_thresholds`): ten times faster, which matters once
-    a frame.
+    exposed, clipped values (NaN as 0), computed faster, which matters once a frame: a
+    single-precision evaluation of IEC 61966-2-1 guesses each code to within one, and the code
+    values' linear thresholds from colour-science (:func:`_code_thresholds`) settle it.
     """
     if bits not in (8, 16):
         raise ValueError(f"bits must be 8 or 16, got {bits}")
-    scaled = np.clip(np.nan_to_num(np.asarray(linear, np.float64)) * 2.0**exposure_ev, 0.0, 1.0)
-    codes = np.searchsorted(_code_thresholds(bits), scaled, side="right")
-    return codes.astype(np.uint8 if bits == 8 else np.uint16)
+    top = 2**bits - 1
+    x = np.clip(np.nan_to_num(np.asarray(linear, np.float64)) * 2.0**exposure_ev, 0.0, 1.0)
+    x32 = x.astype(np.float32)
+    guess = np.where(x32 <= 0.0031308, 12.92 * x32, 1.055 * np.power(x32, 1.0 / 2.4) - 0.055)
+    code = np.clip(np.rint(guess * top), 0, top).astype(np.int32)
+    # code(x) = number of thresholds <= x; thr[k] is where code k becomes k + 1.
+    thr = np.append(_code_thresholds(bits), np.inf)
+    code += x >= thr[code]
+    code -= x < thr[np.maximum(code - 1, 0)] * (code > 0)
+    return code.astype(np.uint8 if bits == 8 else np.uint16)
 
 
 def composite(linear_rgba: np.ndarray, background) -> np.ndarray:
