@@ -11,6 +11,7 @@ Mitsuba 3.9.1 ships no dict-to-XML writer (there is no ``mitsuba.python.xml``), 
 
 from __future__ import annotations
 
+import logging
 import shutil
 import subprocess
 from pathlib import Path
@@ -19,6 +20,8 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from fxgen.fileio import atomic_path
+
+log = logging.getLogger(__name__)
 
 #: Plugin type -> XML tag, for the types fxgen's scene dicts contain.
 PLUGIN_TAGS: dict[str, str] = {
@@ -140,7 +143,13 @@ def export_stimulus(stim, out_dir, *, time: float | None = None, with_tear: bool
     geo = GeometrySource(stim).at(t)
     check_tears_outside_skin(geo.face, geo.tears)
     specs = frame_shape_specs(stim, geo, with_tear=with_tear)
-    scene = scene_dict(stim.camera, stim.lights, stim.settings, {}, base_dir=stim.base_dir)
+    settings = stim.settings
+    if settings.integrator == "tearpath":
+        log.warning("the mitsuba command line has no 'tearpath' integrator: the exported scene "
+                    "uses 'path' (the same light transport, without see-through shadow rays; "
+                    "noisier under tears)")
+        settings = settings.model_copy(update={"integrator": "path"})
+    scene = scene_dict(stim.camera, stim.lights, settings, {}, base_dir=stim.base_dir)
     return export_scene_dict(scene, specs, out_dir)
 
 

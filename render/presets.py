@@ -70,7 +70,8 @@ class RenderSettings(_Model):
 
     resolution: tuple[int, int] = (512, 512)
     spp: int = Field(default=64, gt=0)
-    integrator: Literal["path", "volpath"] = "path"
+    #: ``tearpath`` (:mod:`render.integrator`): ``path`` with shadow rays that see through tears.
+    integrator: Literal["path", "volpath", "tearpath"] = "path"
     max_depth: int = Field(default=8, ge=1)
     sampler: Literal["independent", "stratified", "multijitter", "ldsampler"] = "stratified"
     rfilter: Literal["box", "gaussian", "tent"] = "box"

@@ -46,8 +46,12 @@ def sensor_dict(camera: CameraPreset, settings: RenderSettings) -> dict:
 
 
 def integrator_dict(settings: RenderSettings) -> dict:
-    """The integrator: ``path`` (or ``volpath`` for subsurface skin)."""
-    return {"type": settings.integrator, "max_depth": int(settings.max_depth), "hide_emitters": True}
+    """The integrator: ``path``, ``tearpath`` (``path`` in a scalar variant) or ``volpath``
+    (subsurface skin)."""
+    from render.integrator import resolve_integrator
+
+    return {"type": resolve_integrator(settings.integrator), "max_depth": int(settings.max_depth),
+            "hide_emitters": True}
 
 
 def light_dicts(rig: LightRig, *, base_dir: Path | None = None) -> dict[str, dict]:
@@ -201,4 +205,7 @@ def load_scene(scene: dict):
     """
     import mitsuba as mi
 
+    from render.integrator import register
+
+    register()
     return mi.load_dict(scene, optimize=False)

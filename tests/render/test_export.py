@@ -22,7 +22,8 @@ def test01_exported_scene_loads_and_renders_like_fxgen(tmp_path, variant):
     face = egg(4)
     path = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "drop.ply")
     spec = StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": path},), expressions=(),
-                        camera=CLOSE_CAMERA, render={"resolution": [64, 64], "spp": 16})
+                        camera=CLOSE_CAMERA,
+                        render={"resolution": [64, 64], "spp": 16, "integrator": "path"})
     stim = resolve(spec, face=face)
     ours = render_stimulus(stim, tmp_path / "ours", pair=False).pairs[0].with_tear.exr
     xml = export_stimulus(stim, tmp_path / "export")
@@ -45,3 +46,15 @@ def test01_exported_scene_loads_and_renders_like_fxgen(tmp_path, variant):
     sigma = blocks.std(axis=1, ddof=1) / np.sqrt(64) + 1e-6
     assert np.all(np.abs(mean) < 5 * sigma + 1e-4)
     assert np.all(np.abs(d.mean(axis=(0, 1))) < 5 * d.std(axis=(0, 1)) / np.sqrt(d.size / 3) + 1e-5)
+
+
+def test_tearpath_is_exported_as_path_with_a_warning(tmp_path, variant, caplog):
+    """The command line has no ``tearpath``: the XML names ``path``, and the user is told."""
+    face = egg(4)
+    spec = StimulusSpec(camera=CLOSE_CAMERA, render={"resolution": [32, 32], "spp": 4,
+                                                     "integrator": "tearpath"})
+    with caplog.at_level("WARNING"):
+        xml = export_stimulus(resolve(spec, face=face), tmp_path / "export")
+    text = xml.read_text()
+    assert '<integrator type="path"' in text and "tearpath" not in text
+    assert "tearpath" in caplog.text

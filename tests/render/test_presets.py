@@ -53,7 +53,8 @@ def test06_scene_dicts_for_each_preset(variant):
         assert d["sensor"]["film"]["width"] == settings.resolution[0]
         assert d["sensor"]["sampler"]["sample_count"] == settings.spp
         assert {f"light_{l.name}" for l in rig.lights} <= set(d)
-        assert d["integrator"] == {"type": "path", "max_depth": settings.max_depth, "hide_emitters": True}
+        kind = "path" if variant.startswith("scalar") else "tearpath"  # tearpath needs JIT
+        assert d["integrator"] == {"type": kind, "max_depth": settings.max_depth, "hide_emitters": True}
         # The camera looks from its origin toward the target.
         m = d["sensor"]["to_world"].matrix
         assert [float(m[i][3]) for i in range(3)] == pytest.approx(list(cam.origin))

@@ -1,0 +1,183 @@
+"""``tearpath``: a path tracer whose shadow rays see through tears.
+
+Why. Tears are closed water shells with a smooth ``dielectric`` boundary. Mitsuba's ``path``
+integrator cannot connect a shadow ray through a smooth dielectric (the refracted direction
+to a light is a measure-zero event), so the skin under a shedding tear, and the iris under the
+cornea, are lit only by paths that happen to refract into a light: at 64 spp the skin under a
+0.25 mm film is speckled where the rest of the face is smooth.
+
+What it does. The same unidirectional path tracer (next-event estimation with multiple
+importance sampling, Russian roulette), except that a shadow ray which meets a surface whose
+BSDF transmits only specularly (water, the cornea) passes through it, unbent, weighted by the
+Fresnel transmittance ``1 - F(|cos|)`` of that interface (IOR ``shadow_ior``), up to
+``shadow_interfaces`` interfaces. For a thin film on the skin this is the exact answer for a
+flat slab (the light's direction outside a parallel slab is unchanged and the transmittance
+is the same on both sides); for a drop it leaves out the focusing of light (caustics). Light
+that a path reaches through such a surface after a rough bounce is then not counted again
+(those paths are what the see-through shadow rays stand for), and the shadow ray's sample
+takes the whole weight there. Everything seen *directly* through water (refraction and
+reflection from the camera) is traced exactly, as ``path`` does.
+
+Paths that never meet a tear do exactly what they would with ``path`` (same decisions, same
+random numbers used in the same order in both images of a pair), so pairs stay identical to
+the bit outside the tear's influence.
+
+Only for the JIT variants (``llvm_*``, ``cuda_*``): in a scalar variant the Python loop would
+run once per ray; :func:`resolve_integrator` falls back to ``path`` there.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import drjit as dr  # module globals: dr.syntax recompiles the methods below against them
+import mitsuba as mi
+
+log = logging.getLogger(__name__)
+
+NAME = "tearpath"
+_registered: set[str] = set()  # variants it is registered in
+
+
+def register() -> None:
+    """Make ``{"type": "tearpath"}`` loadable (once per process, after the variant is set)."""
+    if mi.variant() in _registered:
+        return
+    mi.register_integrator(NAME, lambda props: _integrator_class()(props))
+    _registered.add(mi.variant())
+
+
+def resolve_integrator(name: str) -> str:
+    """The integrator to use for ``name`` in the active variant (``tearpath`` needs JIT)."""
+    if name == NAME and mi.variant().startswith("scalar"):
+        log.warning("the 'tearpath' integrator needs an LLVM or CUDA variant; using 'path' in %s",
+                    mi.variant())
+        return "path"
+    return name
+
+
+def _mis(a, b):
+    a2 = dr.square(a)
+    w = a2 / (a2 + dr.square(b))
+    return dr.select(dr.isfinite(w), w, 0.0)
+
+
+_CLASSES: dict[str, type] = {}  # by variant (mi.SamplingIntegrator differs per variant)
+
+
+def _integrator_class():
+    if mi.variant() in _CLASSES:
+        return _CLASSES[mi.variant()]
+
+    class TearPathIntegrator(mi.SamplingIntegrator):
+        def __init__(self, props):
+            super().__init__(props)
+            self.max_depth = int(props.get("max_depth", 12))
+            self.rr_depth = int(props.get("rr_depth", 5))
+            self.hide_emitters = bool(props.get("hide_emitters", False))
+            self.interfaces = int(props.get("shadow_interfaces", 8))
+            self.ior = float(props.get("shadow_ior", 1.333))
+
+        def aov_names(self):
+            return []
+
+        @dr.syntax
+        def shadow(self, scene, si, ds, active):
+            """Transmittance to the light sample ``ds`` through specular-only transmitters,
+            and whether the ray crossed any."""
+            T = mi.Float(1.0)
+            crossed = mi.Bool(False)
+            ray = si.spawn_ray_to(ds.p)
+            n = mi.UInt32(0)
+            go = mi.Bool(active)
+            while dr.hint(go, max_iterations=-1, label="tearpath shadow"):
+                s = scene.ray_intersect(ray, mi.RayFlags.All, False, go)
+                hit = go & s.is_valid()
+                clear = mi.has_flag(s.bsdf(ray).flags(), mi.BSDFFlags.DeltaTransmission)
+                F, _, _, _ = mi.fresnel(dr.abs(dr.dot(s.n, ray.d)), mi.Float(self.ior))
+                T = dr.select(hit & ~clear, 0.0, dr.select(hit, T * (1.0 - F), T))
+                crossed |= hit & clear
+                n += 1
+                ray = s.spawn_ray_to(ds.p)
+                go = hit & clear & (n < self.interfaces)
+            T = dr.select(go, 0.0, T)  # still inside glass after the last allowed interface
+            return T, crossed
+
+        @dr.syntax
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            ctx = mi.BSDFContext()
+            ray = mi.Ray3f(ray)
+            depth = mi.UInt32(0)
+            L = mi.Spectrum(0.0)
+            beta = mi.Spectrum(1.0)
+            eta = mi.Float(1.0)
+            active = mi.Bool(active)
+            valid = mi.Bool(False)
+            prev_si = dr.zeros(mi.SurfaceInteraction3f)
+            prev_pdf = mi.Float(1.0)
+            prev_delta = mi.Bool(True)
+            rough_si = dr.zeros(mi.SurfaceInteraction3f)  # the last rough (non-delta) vertex
+            rough_seen = mi.Bool(False)
+            through = mi.Bool(False)  # delta transmission since the last rough vertex
+
+            while dr.hint(active, max_iterations=self.max_depth, label="tearpath"):
+                si = scene.ray_intersect(ray, mi.RayFlags.All, depth == 0, active)
+
+                # Emission found by the path. Reached through water after a rough bounce, it is
+                # weighed against the see-through shadow ray from that bounce (as if the water
+                # were not there); otherwise as in ``path``.
+                ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
+                w = _mis(prev_pdf, scene.pdf_emitter_direction(prev_si, ds, ~prev_delta))
+                # Both weights are taken for the straight line from the rough vertex to the
+                # light point, as its shadow ray would have sampled it, so the two sum to one.
+                via = active & through
+                ds_rough = mi.DirectionSample3f(scene, si=si, ref=rough_si)
+                pdf_straight = rough_si.bsdf().pdf(ctx, rough_si, rough_si.to_local(ds_rough.d), via)
+                w_rough = _mis(pdf_straight, scene.pdf_emitter_direction(rough_si, ds_rough, via))
+                w = dr.select(through, w_rough, w)
+                count = mi.Bool(active)
+                if dr.hint(self.hide_emitters, mode="scalar"):
+                    count &= depth > 0
+                L = dr.select(count, L + beta * w * ds.emitter.eval(si, count), L)
+
+                bsdf = si.bsdf(ray)
+                valid |= active & si.is_valid() & ~mi.has_flag(bsdf.flags(), mi.BSDFFlags.Null)
+                active_next = active & si.is_valid() & (depth + 1 < self.max_depth)
+
+                # Next-event estimation with see-through shadow rays.
+                em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+                ds_em, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False, em)
+                em &= ds_em.pdf != 0.0
+                T, _ = self.shadow(scene, si, ds_em, em)
+                f_em, pdf_em = bsdf.eval_pdf(ctx, si, si.to_local(ds_em.d), em)
+                w_em = dr.select(ds_em.delta, 1.0, _mis(ds_em.pdf, pdf_em))
+                L = dr.select(em, L + beta * w_em * T * f_em * em_weight, L)
+
+                # Continue the path.
+                bs, bsdf_weight = bsdf.sample(ctx, si, sampler.next_1d(), sampler.next_2d(), active_next)
+                delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+                transmit = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Transmission)
+                through = dr.select(delta, through | (transmit & rough_seen), False)
+                rough = active_next & ~delta
+                rough_si = dr.select(rough, si, rough_si)
+                rough_seen |= rough
+                ray = si.spawn_ray(si.to_world(bs.wo))
+                eta *= bs.eta
+                beta *= bsdf_weight
+                prev_si = si
+                prev_pdf = bs.pdf
+                prev_delta = delta
+
+                beta_max = dr.max(mi.unpolarized_spectrum(beta))
+                active_next &= beta_max != 0.0
+                rr_prob = dr.minimum(beta_max * dr.square(eta), 0.95)
+                rr_active = depth >= self.rr_depth
+                beta = dr.select(rr_active, beta * dr.rcp(rr_prob), beta)
+                active_next &= ~rr_active | (sampler.next_1d() < rr_prob)
+                depth = dr.select(si.is_valid(), depth + 1, depth)
+                active = active_next
+
+            return L, valid, []
+
+    _CLASSES[mi.variant()] = TearPathIntegrator
+    return TearPathIntegrator
