@@ -221,7 +221,10 @@ def _render_frame(i, t, stim, source, mode, settings, out_dir, res, on_frame, wr
     s0 = _time.perf_counter()
     geo = source.at(t)
     s1 = _time.perf_counter()
-    check_tears_outside_skin(geo.face, geo.tears)
+    # A user's tear meshes are checked every frame (the skin moves under them); the tears
+    # fxgen's models build on each frame's skin are outside it by construction (their tests
+    # say so), checked on the first frame only.
+    check_tears_outside_skin(geo.face, [(n, m) for n, m in geo.tears if i == 0 or n not in geo.generated])
     s2 = _time.perf_counter()
     if mode == "rebuild" or live is None:
         scene_dict = stimulus_scene_dict(stim, geo, with_tear=True)

@@ -51,12 +51,37 @@ class Source:
         return FrameGeometry(t, face, [("drop", tear)], np.zeros(len(v), np.float32))
 
 
-def _stim(face, res, spp, drop_path):
+def _stim(face, res, spp, drop_path, integrator="path"):
     from render.stimulus import StimulusSpec, resolve
 
     cam = {"preset": "frontal", "origin": [0.0, 0.0, 500.0], "target": [0.0, 0.0, 0.0], "fov_deg": 30.0}
     return resolve(StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": drop_path},),
-                                camera=cam, render={"resolution": list(res), "spp": spp}), face=face)
+                                camera=cam, render={"resolution": list(res), "spp": spp,
+                                                    "integrator": integrator}), face=face)
+
+
+#: The real thing: the procedural head with the `sad` expression animating and a shedding tear
+#: growing down the cheek, eye close-up (scenes/stimuli/shed_left_pair.toml), in place.
+HEAD_SPEC = "shed_left_pair.toml"
+HEAD_FRAMES = 20
+
+
+def head_rows(quick: bool = False) -> list[dict]:
+    """Per-stage seconds per frame of ``fxgen animate`` on the procedural head (256x256, 16 spp)."""
+    from fxgen.config import scenes_dir
+    from render.animate import render_animation
+    from render.stimulus import load_stimulus
+
+    rows = []
+    n = 4 if quick else HEAD_FRAMES
+    for integrator in ("path", "tearpath"):
+        stim = load_stimulus(scenes_dir() / "stimuli" / HEAD_SPEC,
+                             overrides={"render": {"resolution": [256, 256], "spp": 16,
+                                                   "integrator": integrator}})
+        tmp = Path(tempfile.mkdtemp(prefix="fxgen-bench-head-"))
+        r = render_animation(stim, tmp, times=np.linspace(0.2, 1.0, n), write_frames=True, movie=False)
+        rows.append(_summary(f"head, {integrator}", (256, 256), 16, r.stats, n))
+    return rows
 
 
 def _summary(name, res, spp, stats, n):
@@ -101,14 +126,15 @@ def bench(quick: bool = False) -> dict:
         if quick:
             counts = {k: max(2, v // 10) for k, v in counts.items()}
         stim = _stim(face, res, spp, str(drop_path))
-        for mode in ("inplace", "rebuild"):
+        for mode, integrator in (("inplace", "path"), ("rebuild", "path"), ("inplace", "tearpath")):
             n = counts[mode]
             times = np.linspace(0.0, 1.0, n)
-            out = tmp / f"{mode}_{res[0]}"
-            r = render_animation(stim, out, times=times, mode=mode, source=src,
-                                 write_frames=True, movie=False)
-            rows.append(_summary(mode, res, spp, r.stats, n))
-            rss[f"{mode}_{res[0]}"] = [round(s.rss_mb, 1) for s in r.stats]
+            out = tmp / f"{mode}_{integrator}_{res[0]}"
+            r = render_animation(stim if integrator == "path" else _stim(face, res, spp, str(drop_path), integrator),
+                                 out, times=times, mode=mode, source=src, write_frames=True, movie=False)
+            name = mode if integrator == "path" else f"{mode}, {integrator}"
+            rows.append(_summary(name, res, spp, r.stats, n))
+            rss[f"{mode}_{integrator}_{res[0]}"] = [round(s.rss_mb, 1) for s in r.stats]
         # mitsuba command line: export each frame (XML + PLY) and run the renderer on it.
         n = counts["mitsuba-cli"]
         per, cli_only = [], []
@@ -127,6 +153,7 @@ def bench(quick: bool = False) -> dict:
             per.append(time.perf_counter() - start)
             cli_only.append(cli_s)
         rows.append(_cli_summary(res, spp, per, cli_only, n))
+    rows += head_rows(quick)
     import drjit as dr
     import mitsuba as mi
 
@@ -150,7 +177,10 @@ def write_report(data: dict, out_dir: Path) -> tuple[Path, Path]:
         f"Scene: {data['scene']}.", "",
         "Per-frame means exclude each mode's first frame (reported apart: kernel compile, scene load).",
         "`inplace`: mi.traverse + params.update per frame; `rebuild`: mi.load_dict per frame;",
-        "`mitsuba-cli`: export XML + PLY per frame and run the `mitsuba` command line on it.", "",
+        "`mitsuba-cli`: export XML + PLY per frame and run the `mitsuba` command line on it.",
+        "All with the `path` integrator, except the rows marked `tearpath` (fxgen's default for stimuli).",
+        f"`head`: `fxgen animate` on the procedural head, scenes/stimuli/{HEAD_SPEC} (sad expression",
+        "animating, a shedding tear growing), 256x256, 16 spp, frames at t = 0.2 ... 1.0 s.", "",
         "Columns, seconds per frame: *render* is `mi.render` plus reading the image back; *update* is",
         "Mitsuba bringing the scene up to date (`params.update()`, whose Embree BVH rebuild covers",
         "every mesh, or `mi.load_dict`); *geometry* is building the frame's meshes (here the",

@@ -338,6 +338,9 @@ class FrameGeometry:
     face: Any
     tears: list
     wetness: np.ndarray
+    #: Names of the tears fxgen's own models built on this frame's face (drip, shed): outside
+    #: the skin by construction; a user's tear meshes are not among them.
+    generated: tuple = ()
 
 
 class GeometrySource:
@@ -371,8 +374,9 @@ class GeometrySource:
 
             tears = list(fxtears.tear_meshes(face, self.tear_specs, time))
             wet = np.asarray(fxtears.skin_wetness(face, self.tear_specs, time), np.float32)
+        generated = tuple(name for name, _ in tears)
         tears += [(name, mesh) for name, mesh, _ in self.mesh_tears]
-        return FrameGeometry(float(time), face, tears, wet)
+        return FrameGeometry(float(time), face, tears, wet, generated)
 
 
 def check_tears_outside_skin(face, tears, *, max_embed_mm: float = MAX_TEAR_EMBED_MM) -> None:

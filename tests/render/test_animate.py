@@ -53,3 +53,32 @@ def test01_inplace_frames_equal_rebuilt_frames_and_memory_stays_flat(tmp_path, v
         assert np.array_equal(a, b), i
     # The drop grows: frames differ over time.
     assert not np.array_equal(iio.imread(live.frames[0]), iio.imread(live.frames[29]))
+
+
+class SinkingDrop(GrowingDrop):
+    """A user's drop that the growing egg swallows after a few frames."""
+
+    def at(self, t):
+        geo = super().at(t)
+        name, mesh = geo.tears[0]
+        sunk = trimesh.Trimesh(mesh.vertices - [0.0, 0.0, 12.0 * t], mesh.faces, process=False)
+        return FrameGeometry(t, geo.face, [(name, sunk)], geo.wetness)
+
+
+def test02_a_user_tear_is_checked_on_every_frame(tmp_path, variant):
+    import pytest
+
+    from fxgen.errors import InputError
+
+    face = egg(4)
+    drop_path = tmp_path / "d.ply"
+    drop([0, 0, 95], 3.0).export(drop_path)
+    stim = resolve(StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": str(drop_path)},),
+                                camera=CLOSE_CAMERA, render={"resolution": [16, 16], "spp": 1}),
+                   face=face)
+    with pytest.raises(InputError, match="tear 'drop' intersects the skin"):
+        render_animation(stim, tmp_path / "out", times=np.linspace(0.0, 1.0, 6),
+                         source=SinkingDrop(face), movie=True)
+    assert not (tmp_path / "out" / "animation.mp4").exists()  # nothing half-written
+    assert not list((tmp_path / "out").glob(".animation*"))
+    assert len(list((tmp_path / "out" / "frames").glob("*.png"))) >= 1  # frames before it stay
