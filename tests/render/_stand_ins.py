@@ -74,3 +74,13 @@ def write_mesh(mesh: trimesh.Trimesh, path) -> str:
 
 CLOSE_CAMERA = {"preset": "frontal", "origin": [0.0, 0.0, 400.0], "target": [0.0, 0.0, 90.0],
                 "fov_deg": 15.0}
+
+
+def read_pair(pair):
+    """A rendered pair's two EXRs: (RGBA with tear, RGBA without, channels with, channels
+    without, header with, header without)."""
+    from render import imageio
+
+    w, hw = imageio.read_exr(pair.with_tear.exr)
+    o, ho = imageio.read_exr(pair.without_tear.exr)
+    return (np.stack([w[c] for c in "RGBA"], -1), np.stack([o[c] for c in "RGBA"], -1), w, o, hw, ho)

@@ -6,7 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
-from _stand_ins import CLOSE_CAMERA, drop, drop_in_front, egg, film, write_mesh
+from _stand_ins import CLOSE_CAMERA, drop, drop_in_front, egg, film, read_pair, write_mesh
 from fxgen.errors import InputError
 from render import imageio
 from render.stimulus import (
@@ -88,11 +88,7 @@ def test04_tear_inside_skin_is_an_error_naming_it(face):
 
 def test05_pair_is_bit_identical_outside_the_difference_mask(pair):
     stim, result = pair
-    p = result.pairs[0]
-    w, hw = imageio.read_exr(p.with_tear.exr)
-    o, ho = imageio.read_exr(p.without_tear.exr)
-    img_w = np.stack([w[c] for c in "RGBA"], -1)
-    img_o = np.stack([o[c] for c in "RGBA"], -1)
+    img_w, img_o, w, o, hw, ho = read_pair(result.pairs[0])
     diff = w["diff_mask"] > 0
     assert np.array_equal(diff, o["diff_mask"] > 0)
     assert np.array_equal(img_w[~diff], img_o[~diff])  # to the bit

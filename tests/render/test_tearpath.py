@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, film, write_mesh
-from render import imageio
+from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, film, read_pair, write_mesh
 from render.masks import primary_aovs, tear_shapes_of
 from render.scene import load_scene
 from render.stimulus import GeometrySource, StimulusSpec, render_image, render_stimulus, resolve, stimulus_scene_dict
@@ -73,11 +72,7 @@ def test03_pairs_stay_bit_identical_outside_the_difference_mask(face, tmp_path, 
     spec = StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": drop},), camera=CLOSE_CAMERA,
                         render={"resolution": [64, 64], "spp": 16, "integrator": "tearpath"})
     result = render_stimulus(resolve(spec, face=face), tmp_path / "pair", pair=True)
-    p = result.pairs[0]
-    w, _ = imageio.read_exr(p.with_tear.exr)
-    o, _ = imageio.read_exr(p.without_tear.exr)
-    img_w = np.stack([w[c] for c in "RGBA"], -1)
-    img_o = np.stack([o[c] for c in "RGBA"], -1)
+    img_w, img_o, w, _, _, _ = read_pair(result.pairs[0])
     diff = w["diff_mask"] > 0
     assert np.array_equal(img_w[~diff], img_o[~diff])
     assert 0 < diff.mean() < 0.15 and np.all(diff[w["tear_mask"] > 0.5])
