@@ -45,29 +45,28 @@ def rss_mb() -> float:
 class FrameStats:
     """Seconds one frame spent in each stage, and the process's memory after it.
 
-    On the main thread: ``geometry_s`` building the frame's face and tears (fxgen);
-    ``upload_s`` copying arrays into Mitsuba's buffers (or building the scene dict);
-    ``update_s`` Mitsuba bringing the scene up to date (``params.update()``'s BVH rebuild, or
-    ``mi.load_dict``); ``render_s`` ``mi.render`` and reading the image back; ``handoff_s``
-    waiting for the previous frame's finishing work and handing this frame over. On the second
-    thread, alongside the next frame: ``check_s`` the tear-in-skin check and ``write_s``
-    encoding and writing the frame (PNG, movie). ``total_s`` is the frame's wall-clock time.
+    ``geometry_s``: building the frame's face and tears (fxgen); ``check_s``: the tear-in-skin
+    check; ``upload_s``: copying arrays into Mitsuba's buffers (or building the scene dict);
+    ``update_s``: Mitsuba bringing the scene up to date (``params.update()``'s BVH rebuild, or
+    ``mi.load_dict``); ``render_s``: ``mi.render`` and reading the image back; ``write_s``:
+    encoding the frame and handing it to the movie and the PNG writer (which compresses and
+    writes on a second thread, alongside the next frame).
     """
 
     time: float
     geometry_s: float
+    check_s: float
     upload_s: float
     update_s: float
     render_s: float
-    handoff_s: float
+    write_s: float
     rebuilt: bool
     rss_mb: float
-    check_s: float = 0.0
-    write_s: float = 0.0
 
     @property
     def total_s(self) -> float:
-        return self.geometry_s + self.upload_s + self.update_s + self.render_s + self.handoff_s
+        return (self.geometry_s + self.check_s + self.upload_s + self.update_s + self.render_s
+                + self.write_s)
 
     @property
     def mitsuba_s(self) -> float:
@@ -76,7 +75,7 @@ class FrameStats:
 
     @property
     def harness_s(self) -> float:
-        """Wall-clock time that is not Mitsuba's own work."""
+        """Everything that is not Mitsuba's own work."""
         return self.total_s - self.mitsuba_s
 
 
@@ -200,41 +199,48 @@ def _render_frames(stim, source, times, mode, settings, out_dir, res, on_frame, 
     """The frame loop of :func:`render_animation` (its statistics go into ``res.stats``);
     ``on_frame`` (or None) receives each frame's display image.
 
-    Each rendered frame is finished on a second thread while the next one is built and
-    rendered (numpy, scipy and zlib let go of the GIL): the tear-in-skin check, the sRGB
-    encoding, the movie frame and the PNG. One frame is in flight at a time; an error there
-    (a tear inside the skin) is raised here before the next frame is handed over, and that
-    frame is not written.
+    Only the PNG's compression and writing run on a second thread, while the next frame is
+    built (one write in flight; its errors re-raised here). Moving the tear check and the
+    encoding there too was measured slower on 2 cores: they compete with the render.
     """
+    from render import imageio
+    from render.stimulus import check_tears_outside_skin
+
     live = None  # the in-place scene
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="fxgen-frame") as worker:
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="fxgen-png") as writer:
         pending = None
         for i, t in enumerate(times):
             s0 = _time.perf_counter()
             geo = source.at(t)
             s1 = _time.perf_counter()
+            # A user's tear meshes are checked every frame (the skin moves under them); the
+            # tears fxgen's models build on each frame's skin are outside it by construction
+            # (their tests say so), checked on the first frame only.
+            check_tears_outside_skin(geo.face, [(n, m) for n, m in geo.tears
+                                                if i == 0 or n not in geo.generated])
+            s2 = _time.perf_counter()
             live, scene, upload_s, update_s, rebuilt = _update_scene(stim, geo, mode, live)
             res.rebuilds += int(rebuilt)
             img, render_s = _render(scene, settings)
             s4 = _time.perf_counter()
-            # A user's tear meshes are checked every frame (the skin moves under them); the
-            # tears fxgen's models build on each frame's skin are outside it by construction
-            # (their tests say so), checked on the first frame only.
-            check = [(n, m) for n, m in geo.tears if i == 0 or n not in geo.generated]
-            path = out_dir / "frames" / f"frame_{i:04d}.png" if write_frames else None
-            stats = FrameStats(t, s1 - s0, upload_s, update_s, render_s, 0.0, rebuilt, 0.0)
-            if pending is not None:
-                pending.result()
-            pending = worker.submit(_finish_frame, geo.face, check, img, settings, path, on_frame, stats)
-            if path is not None:
-                res.frames.append(path)
+            if on_frame is not None or write_frames:
+                # encode_srgb maps NaN to 0 (none should occur; render_stimulus counts them).
+                srgb = imageio.encode_srgb(imageio.composite(img, settings.background),
+                                           exposure_ev=settings.exposure_ev, bits=settings.png_bits)
+                if on_frame is not None:
+                    on_frame(_display_8bit(srgb))
+                if write_frames:
+                    path = out_dir / "frames" / f"frame_{i:04d}.png"
+                    if pending is not None:
+                        pending.result()
+                    pending = writer.submit(imageio.write_encoded_png, path, srgb, compress_level=1)
+                    res.frames.append(path)
             del scene, geo
             gc.collect()  # this frame's garbage (see render_animation)
             if rebuilt and mode == "inplace":
                 gc.freeze()  # the scene just loaded lives on: keep it out of every later collection
-            stats.handoff_s = _time.perf_counter() - s4
-            stats.rss_mb = rss_mb()
-            res.stats.append(stats)
+            res.stats.append(FrameStats(t, s1 - s0, s2 - s1, upload_s, update_s, render_s,
+                                        _time.perf_counter() - s4, rebuilt, rss_mb()))
         if pending is not None:
             pending.result()
 
@@ -262,25 +268,6 @@ def _render(scene, settings):
     from render.stimulus import render_image
 
     return render_image(scene, settings)
-
-
-def _finish_frame(face, check, img, settings, path, on_frame, stats) -> None:
-    """On the second thread: check the tears, encode, hand the movie its frame, write the PNG."""
-    from render import imageio
-    from render.stimulus import check_tears_outside_skin
-
-    s0 = _time.perf_counter()
-    check_tears_outside_skin(face, check)
-    s1 = _time.perf_counter()
-    if on_frame is not None or path is not None:
-        # encode_srgb maps NaN to 0 (none should occur; render_stimulus counts them).
-        linear = imageio.composite(img, settings.background)
-        srgb = imageio.encode_srgb(linear, exposure_ev=settings.exposure_ev, bits=settings.png_bits)
-        if on_frame is not None:
-            on_frame(_display_8bit(srgb))
-        if path is not None:
-            imageio.write_encoded_png(path, srgb, compress_level=1)
-    stats.check_s, stats.write_s = s1 - s0, _time.perf_counter() - s1
 
 
 def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25.0,

@@ -95,9 +95,8 @@ def _summary(name, res, spp, stats, n):
     harness = mean("harness_s")
     return {"mode": name, "resolution": f"{res[0]}x{res[1]}", "spp": spp, "frames": n,
             "s_per_frame": total, "s_in_render": render, "s_in_update": mean("update_s"),
-            "s_geometry": mean("geometry_s"), "s_upload": mean("upload_s"),
-            "s_handoff": mean("handoff_s"), "s_check": mean("check_s"), "s_write": mean("write_s"),
-            "s_harness": harness,
+            "s_geometry": mean("geometry_s"), "s_check": mean("check_s"),
+            "s_upload": mean("upload_s"), "s_write": mean("write_s"), "s_harness": harness,
             "overhead_pct": 100.0 * harness / mitsuba,
             "outside_render_pct": 100.0 * (total - render) / total,
             "first_frame_s": stats[0].total_s}
@@ -182,28 +181,27 @@ def write_report(data: dict, out_dir: Path) -> tuple[Path, Path]:
         "All with the `path` integrator, except the rows marked `tearpath` (fxgen's default for stimuli).",
         f"`head`: `fxgen animate` on the procedural head, scenes/stimuli/{HEAD_SPEC} (sad expression",
         "animating, a shedding tear growing), 256x256, 16 spp, frames at t = 0.2 ... 1.0 s.", "",
-        "Columns, seconds per frame. On the main thread: *render* is `mi.render` plus reading the",
-        "image back; *update* is Mitsuba bringing the scene up to date (`params.update()`, whose",
-        "Embree BVH rebuild covers every mesh, or `mi.load_dict`); *geometry* is building the",
-        "frame's meshes (for the egg, the benchmark's own deforming egg and drop); *upload* copying",
-        "arrays into Mitsuba; *handoff* waiting for the previous frame's finishing work and handing",
-        "this one over. On a second thread, alongside the next frame: *check* (the tear-in-skin test)",
-        "and *write* (sRGB encoding and the PNG). *s / frame* is wall-clock time; *harness overhead*",
-        "is the wall-clock time that is not Mitsuba's (s / frame - update - render) over Mitsuba's",
-        "(update + render).", "",
-        "| mode | resolution | spp | frames | s / frame | render | update | geometry | upload | handoff | check (2nd thread) | write (2nd thread) | harness overhead | outside mi.render | first frame s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "Columns, seconds per frame: *render* is `mi.render` plus reading the image back; *update* is",
+        "Mitsuba bringing the scene up to date (`params.update()`, whose Embree BVH rebuild covers",
+        "every mesh, or `mi.load_dict`); *geometry* is building the frame's meshes (for the egg, the",
+        "benchmark's own deforming egg and drop); *check* the tear-in-skin test (a user's tear mesh:",
+        "every frame; fxgen's own tears: the first frame); *upload* copying arrays into Mitsuba;",
+        "*write* encoding the frame and handing its PNG to a second thread, which compresses and",
+        "writes it alongside the next frame. *Harness overhead* is everything that is not Mitsuba",
+        "(geometry + check + upload + write) over Mitsuba's time (update + render).", "",
+        "| mode | resolution | spp | frames | s / frame | render | update | geometry | check | upload | write | harness overhead | outside mi.render | first frame s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in data["rows"]:
         if r["mode"] == "mitsuba-cli":
             lines.append(f"| {r['mode']} | {r['resolution']} | {r['spp']} | {r['frames']} | "
                          f"{r['s_per_frame']:.3f} | (process {r['cli_process_s']:.3f}) | - | - | - | - "
-                         f"| - | - | - | - | {r['first_frame_s']:.2f} |")
+                         f"| - | - | - | {r['first_frame_s']:.2f} |")
             continue
         lines.append(f"| {r['mode']} | {r['resolution']} | {r['spp']} | {r['frames']} | "
                      f"{r['s_per_frame']:.3f} | {r['s_in_render']:.3f} | {r['s_in_update']:.3f} | "
-                     f"{r['s_geometry']:.4f} | {r['s_upload']:.4f} | {r['s_handoff']:.4f} | "
-                     f"{r['s_check']:.4f} | {r['s_write']:.4f} | {r['overhead_pct']:.1f} % | "
+                     f"{r['s_geometry']:.4f} | {r['s_check']:.4f} | {r['s_upload']:.4f} | "
+                     f"{r['s_write']:.4f} | {r['overhead_pct']:.1f} % | "
                      f"{r['outside_render_pct']:.1f} % | {r['first_frame_s']:.2f} |")
     for key, vals in data["rss_mb"].items():
         if len(vals) > 6:
