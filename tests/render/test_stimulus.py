@@ -50,6 +50,11 @@ def test01_example_specs_load_and_ids_are_stable():
     assert c.id != a.id and c.settings.spp == 16
     sub = load_stimulus("scenes/stimuli/drip_frontal.toml")
     assert sub.settings.integrator == "volpath" and sub.settings.max_depth >= 64
+    from pathlib import Path
+
+    for spec in sorted(Path("scenes/stimuli").glob("*.toml")):  # every example loads
+        stim = load_stimulus(spec)
+        assert stim.tears and stim.spec.times, spec.name
 
 
 @pytest.mark.parametrize("body, expected", [
