@@ -23,15 +23,21 @@ class GrowingDrop:
         return FrameGeometry(t, face, [("drop", tear)], np.full(len(v), min(t, 1.0), np.float32))
 
 
-def test01_inplace_frames_equal_rebuilt_frames_and_memory_stays_flat(tmp_path, variant):
-    import imageio.v3 as iio
-
+def _drop_stimulus(tmp_path, size, spp):
+    """The egg and a stimulus with a user's drop mesh (animated by a source)."""
     face = egg(4)
     drop_path = tmp_path / "d.ply"
     drop([0, 0, 95], 3.0).export(drop_path)
     stim = resolve(StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": str(drop_path)},),
-                                camera=CLOSE_CAMERA, render={"resolution": [32, 32], "spp": 4}),
+                                camera=CLOSE_CAMERA, render={"resolution": [size, size], "spp": spp}),
                    face=face)
+    return face, stim
+
+
+def test01_inplace_frames_equal_rebuilt_frames_and_memory_stays_flat(tmp_path, variant):
+    import imageio.v3 as iio
+
+    face, stim = _drop_stimulus(tmp_path, 32, 4)
     times = np.linspace(0.0, 1.0, 30)
     src = GrowingDrop(face)
     live = render_animation(stim, tmp_path / "inplace", times=times, source=src)
@@ -70,12 +76,7 @@ def test02_a_user_tear_is_checked_on_every_frame(tmp_path, variant):
 
     from fxgen.errors import InputError
 
-    face = egg(4)
-    drop_path = tmp_path / "d.ply"
-    drop([0, 0, 95], 3.0).export(drop_path)
-    stim = resolve(StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": str(drop_path)},),
-                                camera=CLOSE_CAMERA, render={"resolution": [16, 16], "spp": 1}),
-                   face=face)
+    face, stim = _drop_stimulus(tmp_path, 16, 1)
     with pytest.raises(InputError, match="tear 'drop' intersects the skin"):
         render_animation(stim, tmp_path / "out", times=np.linspace(0.0, 1.0, 6),
                          source=SinkingDrop(face), movie=True)
