@@ -195,6 +195,12 @@ def cmd_export_scene(args) -> int:
     return run_export_scene(args)
 
 
+def cmd_study(args) -> int:
+    from render.commands import run_study
+
+    return run_study(args)
+
+
 def _stimulus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("spec", type=Path, help="stimulus spec (TOML, see scenes/stimuli/)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -262,6 +268,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=_positive_int, default=None, help="frames from the spec's first time")
     p.add_argument("--fps", type=float, default=25.0, help="frames per second")
     p.add_argument("--mode", choices=("inplace", "rebuild"), default="inplace", help="scene update strategy")
+
+    p = add("study", cmd_study, "render a study (a grid of faces, expressions, tears, times) as pairs, "
+            "with manifests, PsychoPy and jsPsych files and a gallery")
+    p.add_argument("spec", type=Path, help="study spec (TOML, see scenes/studies/)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default results/<study name>)")
+    p.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel, for every stimulus")
+    p.add_argument("--resolution", type=_resolution, default=None, help="N or WxH pixels, for every stimulus")
 
     p = add("export-scene", cmd_export_scene, "write a stimulus's scene as Mitsuba XML plus PLY meshes")
     _stimulus_args(p)

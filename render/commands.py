@@ -7,6 +7,8 @@ Errors are raised; ``fxgen.cli.main`` turns them into messages and exit codes.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from fxgen.cli import _console
 
 
@@ -80,4 +82,22 @@ def run_export_scene(args) -> int:
     stim = load_stimulus(args.spec, overrides=_overrides(args))
     xml = export_stimulus(stim, args.out, time=args.time, with_tear=not args.without_tear)
     _console().print(f"wrote {xml}; render it with: mitsuba -m {stim.settings.variant if stim.settings.variant != 'auto' else 'llvm_ad_rgb'} -o image.exr {xml}")
+    return 0
+
+
+def run_study(args) -> int:
+    """``fxgen study SPEC --out DIR [--spp N --resolution WxH]``."""
+    from render.study import run_study as run
+
+    render = {}
+    if args.spp is not None:
+        render["spp"] = args.spp
+    if args.resolution is not None:
+        render["resolution"] = list(args.resolution)
+    info = run(args.spec, args.out, overrides=render or None)
+    _console().print(
+        f"study {info['study']}: {info['images']} images in {info['pairs']} pairs in {info['out']} "
+        f"({info['rendered']} stimuli rendered, {info['reused']} reused, {info['seconds']:.1f} s); "
+        f"open {Path(info['out']) / 'index.html'}"
+    )
     return 0

@@ -1,0 +1,121 @@
+"""Studies: a factor grid to pairs, manifests, experiment files and a gallery; resumable."""
+
+import csv
+import hashlib
+import json
+import re
+
+import numpy as np
+import pytest
+
+from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, write_mesh
+from fxgen.errors import InputError
+from render.study import expand, load_study, run_study
+
+
+def _study(tmp_path, face, extra=""):
+    a = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "a.ply")
+    b = write_mesh(drop_in_front(face, -12.0, -4.0, radius=3.0), tmp_path / "b.ply")
+    cam = ", ".join(f"{k} = {json.dumps(v)}" for k, v in CLOSE_CAMERA.items())
+    path = tmp_path / "study.toml"
+    path.write_text(f"""
+name = "tiny"
+description = "two drops on an egg"
+[base]
+camera = {{ {cam} }}
+render = {{ resolution = [32, 32], spp = 4 }}
+[factors]
+tears = [ [{{ kind = "mesh", name = "drop", path = "{a}" }}], [{{ kind = "mesh", name = "drop", path = "{b}" }}] ]
+times = [0.0]
+{extra}""")
+    return path
+
+
+@pytest.fixture(scope="module")
+def face():
+    return egg(4)
+
+
+@pytest.fixture(scope="module")
+def study_run(face, tmp_path_factory, variant):
+    tmp = tmp_path_factory.mktemp("study")
+    path = _study(tmp, face)
+    out = tmp / "out"
+    info = run_study(path, out, face=face)
+    return path, out, info
+
+
+def _sha(p):
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def test01_grid_expands_to_every_combination(tmp_path, face):
+    path = _study(tmp_path, face)
+    study, _ = load_study(path)
+    grid = expand(study)
+    assert len(grid) == 2 and [lv["tear_level"] for lv, _ in grid] == [0, 1]
+    assert all(spec["times"] == [0.0] and spec["render"]["spp"] == 4 for _, spec in grid)
+
+
+def test02_run_writes_pairs_manifests_and_exports(study_run):
+    _, out, info = study_run
+    assert info["images"] == 4 and info["pairs"] == 2 and info["rendered"] == 2
+    manifest = json.loads((out / "manifest.json").read_text())
+    rows = manifest["images"]
+    assert len(rows) == 4 and {r["tear"] for r in rows} == {"with", "without"}
+    for r in rows:  # every file is there and is what the manifest says
+        assert _sha(out / "stimuli" / r["png"]) == r["png_sha256"]
+        assert _sha(out / "stimuli" / r["exr"]) == r["exr_sha256"]
+    with open(out / "manifest.csv") as fh:
+        assert [r["image_id"] for r in csv.DictReader(fh)] == [r["image_id"] for r in rows]
+    with open(out / "pairs.csv") as fh:
+        pairs = list(csv.DictReader(fh))
+    assert len(pairs) == 2
+    for p in pairs:  # pairs are identical outside their difference mask, and differ at the tear
+        assert float(p["max_abs_diff_outside_diff_mask"]) == 0.0
+        assert float(p["tear_pixels"]) > 1 and float(p["mean_abs_diff_in_tear"]) > 0
+    with open(out / "exports" / "psychopy_conditions.csv") as fh:
+        cond = list(csv.DictReader(fh))
+    assert len(cond) == 4 and all((out / c["image"]).is_file() for c in cond)
+    js = json.loads((out / "exports" / "jspsych_timeline_variables.json").read_text())
+    assert [t["stimulus"] for t in js["timeline_variables"]] == js["preload"] == [c["image"] for c in cond]
+    page = (out / "index.html").read_text()
+    srcs = re.findall(r"src='([^']+)'", page)
+    assert sorted(srcs) == sorted(c["image"] for c in cond) and all((out / s).is_file() for s in srcs)
+    run = json.loads((out / "run.json").read_text())
+    assert run["images"] == 4 and run["variant"]
+
+
+def test03_a_second_run_reuses_what_matches_and_redoes_what_does_not(study_run, face):
+    path, out, _ = study_run
+    again = run_study(path, out, face=face)
+    assert again["rendered"] == 0 and again["reused"] == 2
+    rows = json.loads((out / "manifest.json").read_text())["images"]
+    victim = out / "stimuli" / rows[0]["png"]
+    victim.write_bytes(b"not a png")
+    third = run_study(path, out, face=face)
+    assert third["rendered"] == 1 and third["reused"] == 1
+    assert _sha(victim) == rows[0]["png_sha256"]  # rendered again, to the same bits
+
+
+@pytest.mark.parametrize("extra, expected", [
+    ("expressions = [[], ['grin']]\n", r"stimulus 2.*grin"),
+    ("faces = []\n", r"factors.faces"),
+    ("colour = 1\n", r"factors.colour"),
+])
+def test04_bad_studies_name_the_file_and_key(tmp_path, face, extra, expected):
+    path = _study(tmp_path, face, extra)
+    with pytest.raises(InputError, match=rf"study.toml.*{expected}"):
+        run_study(path, tmp_path / "out", face=face)
+    assert not (tmp_path / "out").exists()  # nothing rendered or half-written
+
+
+def test05_factor_keys_in_base_and_empty_tear_levels_are_refused(tmp_path, face):
+    path = _study(tmp_path, face)
+    text = path.read_text()
+    path.write_text(text.replace("[base]\n", "[base]\ntimes = [1.0]\n"))
+    with pytest.raises(InputError, match=r"study.toml.*base.*times belong in \[factors\]"):
+        load_study(path)
+    path.write_text(text.replace("tears = [ [", "tears = [ [], ["))
+    with pytest.raises(InputError, match=r"factors.tears.*no tear"):
+        load_study(path)
