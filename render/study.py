@@ -227,7 +227,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None) -
         sid = stim.id
         if _still_valid(previous.get(sid, []), stim_dir):
             log.info("stimulus %s: files match the manifest, not rendered again", sid)
-            images += previous[sid]
+            images += [{**r, **levels} for r in previous[sid]]  # this run's factor labels
             timings["reused"] += 1
         else:
             t0 = _time.perf_counter()
