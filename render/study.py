@@ -256,6 +256,10 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None) -
                       "face_label": w["face_label"], "expressions": w["expressions"], "tears": w["tears"],
                       "with_tear": w["png"], "without_tear": o["png"],
                       **_pair_row(stim_dir / w["exr"], stim_dir / o["exr"])})
+        if pairs[-1]["tear_pixels"] == 0:
+            log.warning("pair %s (%s; %s; %s; t = %g s): no tear is seen, the two images differ only "
+                        "by the tear's shadow and light, if at all (not formed yet, or fallen away?)",
+                        pid, w["face_label"], w["expressions"], w["tears"], w["time"])
     timings["seconds"] = round(_time.perf_counter() - start, 2)
     variant = variant or (images[0]["variant"] if images else use_variant("auto").variant)
     _write_outputs(study, out_dir, images, pairs, timings, variant)
