@@ -267,6 +267,10 @@ def resolve(spec: StimulusSpec, *, base_dir: Path | None = None, source: str = "
         "tears": [_tear_record(t) for t in tears],
         "expressions": expression_records,
     }
+    if spec.tears:
+        from fxgen.tears import TEAR_MODEL_VERSION
+
+        full["tear_model_version"] = TEAR_MODEL_VERSION
     if spec.face.mesh is None:  # the procedural head: its construction is part of the spec
         from fxgen.face.procedural import GEOMETRY_VERSION
 

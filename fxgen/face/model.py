@@ -94,6 +94,7 @@ class Face:
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
         object.__setattr__(self, "_topology", {})
         object.__setattr__(self, "_memo", {})
+        object.__setattr__(self, "_rest", None)
 
     def landmark(self, name: str) -> np.ndarray:
         """The landmark ``name`` as a (3,) array; :class:`MissingLandmarkError` if absent."""
@@ -122,7 +123,15 @@ class Face:
         )
         moved = Face(skin, self.landmarks, self.parts, self.skin_tone, self.source, self.params)
         object.__setattr__(moved, "_topology", self._topology)  # same faces: share what depends on them
+        object.__setattr__(moved, "_rest", self.rest_face)
         return moved
+
+    @property
+    def rest_face(self) -> "Face":
+        """The face this one's skin was moved from by :meth:`with_skin_vertices` (itself if
+        none): features that stick to the skin, such as a tear's wetted path, are found there
+        once and carried along as the skin moves."""
+        return self if self._rest is None else self._rest
 
     def memo(self, key, build):
         """``build()``, computed once for this face (values that depend on its exact vertex

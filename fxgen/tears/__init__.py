@@ -18,7 +18,12 @@ from fxgen.tears.shedding import ShedResult, TearPath, shed_wetness, shedding_te
 from fxgen.tears.spec import DropParams, TearSpec, Timing, default_tear, load_tear, tear_names
 from fxgen.tears.teardrop import drip_state, place_teardrop, teardrop
 
+#: Bumped whenever the tear models make different meshes from the same spec (stimulus ids
+#: include it): 2 = a shed tear's path is found on the rest face and carried with the skin.
+TEAR_MODEL_VERSION = 2
+
 __all__ = [
+    "TEAR_MODEL_VERSION",
     "DropParams",
     "ShedResult",
     "TearPath",

@@ -291,6 +291,10 @@ def _user_path(face: Face, spec: TearSpec) -> TearPath:
 def tear_path(face: Face, spec: TearSpec) -> TearPath:
     """The route of a shedding tear on ``face`` (see the module docstring, step 1).
 
+    It is found once on ``face.rest_face`` (the skin before an expression moved it) and carried
+    along with the skin to ``face``: a rivulet stays on the skin it has wetted, and every frame's
+    path is the same whatever order frames are made in.
+
     Raises
     ------
     MissingLandmarkError
@@ -298,10 +302,40 @@ def tear_path(face: Face, spec: TearSpec) -> TearPath:
     InputError
         A user path leaves the face or runs uphill; the skin at the start is not downhill.
     """
-    return face.memo(
-        ("tear_path", spec.model_dump_json()),
-        lambda: _user_path(face, spec) if spec.path is not None else _trace_downhill(face, spec),
+    rest = face.rest_face
+    key = ("tear_path", spec.model_dump_json())
+    traced = rest.memo(
+        key, lambda: _user_path(rest, spec) if spec.path is not None else _trace_downhill(rest, spec)
     )
+    if rest is face:
+        return traced
+    return face.memo(key, lambda: _carry_path(traced, rest, face, key))
+
+
+#: Skin within this distance of a path's bounding box carries it (its normals too).
+_CARRY_MARGIN_MM = 5.0
+
+
+def _carry_path(path: TearPath, rest: Face, face: Face, key) -> TearPath:
+    """``path``, found on ``rest``, carried to ``face`` (the same skin moved): each point keeps
+    its triangle and barycentric coordinates, as water wetting the skin stays where it is."""
+    def anchor():
+        v = np.asarray(rest.skin.vertices, dtype=np.float64)
+        lo = path.points.min(axis=0) - _CARRY_MARGIN_MM
+        hi = path.points.max(axis=0) + _CARRY_MARGIN_MM
+        patch = SkinPatch(v, rest.skin.faces, crop_faces(v, rest.skin.faces, lo, hi))
+        _, _, tri, bary = patch.closest(path.points)
+        return patch.faces, tri, bary
+
+    faces, tri, bary = rest.memo(key + ("anchor",), anchor)
+    verts = np.asarray(face.skin.vertices, dtype=np.float64)
+    used, local = np.unique(faces, return_inverse=True)
+    local = local.reshape(-1, 3)
+    normals = vertex_normals(verts[used], local)
+    pts = np.einsum("qk,qkd->qd", bary, verts[faces[tri]])
+    nrm = np.einsum("qk,qkd->qd", bary, normals[local[tri]])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    return _finish(pts, nrm)
 
 
 # ------------------------------------------------------------------------ polyline geometry

@@ -324,20 +324,30 @@ def test11_bad_inputs(head):
         shedding_tear(face, TearSpec(kind="drip"), 0.5)
 
 
-def test12_path_traced_once_per_face(head, monkeypatch):
-    """A frame's tear mesh and wetness, and later frames on the same face, share one traced
-    path; it equals the path traced on a fresh copy of the face."""
+def test12_path_traced_once_on_the_rest_face_and_carried_with_the_skin(head, monkeypatch):
+    """Every moved copy of a face shares one path traced on the face before it moved: a frame's
+    tear mesh and wetness, later frames, other copies. Moving the skin rigidly moves the path
+    with it; and the answer does not depend on which frame asked first."""
     import fxgen.tears.shedding as sh
+    from _tear_faces import ellipsoid_head
 
-    face, _ = head
-    copy = face.with_skin_vertices(np.asarray(face.skin.vertices))
+    face = ellipsoid_head(6)
     calls = []
     real = sh._trace_downhill
     monkeypatch.setattr(sh, "_trace_downhill", lambda f, s: calls.append(f) or real(f, s))
+    v = np.asarray(face.skin.vertices)
+    shift = np.array([0.3, -0.2, 0.5])
+    moved = face.with_skin_vertices(v + shift)
+    first = tear_path(moved, SPEC)  # asked for by a moved frame before the rest face
     for t in (0.4, 0.8):
-        shedding_tear(copy, SPEC, t)
-        skin_wetness(copy, [SPEC], t)
-    assert calls == [copy]
-    fresh = face.with_skin_vertices(np.asarray(face.skin.vertices))
-    assert np.array_equal(tear_path(fresh, SPEC).points, tear_path(copy, SPEC).points)
-    assert len(calls) == 2
+        shedding_tear(moved, SPEC, t)
+        skin_wetness(moved, [SPEC], t)
+    other = moved.with_skin_vertices(v * 1.01)
+    tear_path(other, SPEC)
+    assert calls == [face] and other.rest_face is face
+    rest = tear_path(face, SPEC)
+    np.testing.assert_allclose(first.points, rest.points + shift, atol=1e-9)
+    np.testing.assert_allclose(first.normals, rest.normals, atol=1e-9)
+    again = ellipsoid_head(6)  # a fresh face, asked in the other order: the same answer
+    assert np.array_equal(tear_path(again, SPEC).points, rest.points)
+    assert np.allclose(tear_path(again.with_skin_vertices(v + shift), SPEC).points, first.points, atol=0)
