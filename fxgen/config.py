@@ -29,11 +29,12 @@ def preset_dir(kind: str) -> Path:
     return path
 
 
-def describe_validation_error(err) -> str:
-    """A pydantic ``ValidationError`` as one line per key: ``key 'a.b': what (got value)``."""
+def describe_validation_error(err, prefix: str = "") -> str:
+    """A pydantic ``ValidationError`` as one line per key: ``key 'a.b': what (got value)``;
+    ``prefix`` names the table the model was read from (``'camera'`` gives ``'camera.fov'``)."""
     parts = []
     for e in err.errors():
-        key = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        key = ".".join(str(x) for x in (prefix, *e["loc"]) if x != "") or "(top level)"
         msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
         parts.append(f"key {key!r}: {msg} (got {e.get('input')!r})")
     return "; ".join(parts)

@@ -27,7 +27,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fxgen import __version__
-from fxgen.config import read_toml
+from fxgen.config import describe_validation_error, read_toml
 from fxgen.errors import InputError
 from render import materials, presets
 
@@ -147,15 +147,6 @@ def stable_hash(data) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _format(err: ValidationError, prefix: str = "") -> str:
-    parts = []
-    for e in err.errors():
-        key = ".".join(str(x) for x in (prefix, *e["loc"]) if x != "") or "(top level)"
-        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-        parts.append(f"key {key!r}: {msg} (got {e.get('input')!r})")
-    return "; ".join(parts)
-
-
 def _resolve_section(section: str, data: dict, where: str):
     kind = _SECTION_KIND[section]
     data = dict(data)
@@ -170,7 +161,7 @@ def _resolve_section(section: str, data: dict, where: str):
     try:
         return name, model.model_validate({**base.model_dump(), **data})
     except ValidationError as err:
-        raise InputError(f"{where}: {_format(err, section)}") from None
+        raise InputError(f"{where}: {describe_validation_error(err, section)}") from None
 
 
 def _resolve_tear(entry, i: int, where: str, base_dir: Path):
@@ -179,7 +170,7 @@ def _resolve_tear(entry, i: int, where: str, base_dir: Path):
         try:
             tear = MeshTear.model_validate(entry)
         except ValidationError as err:
-            raise InputError(f"{where}: {_format(err, key)}") from None
+            raise InputError(f"{where}: {describe_validation_error(err, key)}") from None
         path = Path(tear.path)
         if not path.is_absolute():
             path = base_dir / path
@@ -203,7 +194,7 @@ def _resolve_tear(entry, i: int, where: str, base_dir: Path):
         try:
             return fxtears.TearSpec.model_validate(entry)
         except ValidationError as err:
-            raise InputError(f"{where}: {_format(err, key)}") from None
+            raise InputError(f"{where}: {describe_validation_error(err, key)}") from None
 
 
 def _tear_record(tear) -> dict:
@@ -297,7 +288,7 @@ def load_stimulus(path, *, face=None, overrides: dict | None = None) -> Stimulus
     try:
         spec = StimulusSpec.model_validate(data)
     except ValidationError as err:
-        raise InputError(f"{path}: {_format(err)}") from None
+        raise InputError(f"{path}: {describe_validation_error(err)}") from None
     return resolve(spec, base_dir=path.parent, source=str(path), face=face)
 
 

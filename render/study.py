@@ -201,7 +201,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None) -
     ``overrides`` are merged into every stimulus's ``render`` table (the command line's ``--spp``,
     ``--resolution``); ``face`` (for tests and scripts) replaces every stimulus's face.
     """
-    from render.stimulus import StimulusSpec, _format, render_stimulus, resolve
+    from render.stimulus import StimulusSpec, render_stimulus, resolve
     from render.variants import use_variant
 
     study, base_dir = load_study(path)
@@ -217,7 +217,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None) -
             spec = StimulusSpec.model_validate(data)
         except ValidationError as err:
             raise InputError(f"{path}: stimulus {k} ({levels['face_label']}; {levels['expressions']}; "
-                             f"{levels['tears']}): {_format(err)}") from None
+                             f"{levels['tears']}): {describe_validation_error(err)}") from None
         stimuli.append((levels, resolve(spec, base_dir=base_dir, source=f"{path} stimulus {k}", face=face)))
     previous = _previous(out_dir)
     images, pairs, timings = [], [], {"rendered": 0, "reused": 0, "seconds": 0.0}
