@@ -9,7 +9,7 @@ pair. What a run leaves (DESIGN's ``results/<study>/``)::
     stimuli/<image id>.exr, .png     one image each; ids are hashes of the full spec
     stimuli/<stimulus id>.json       each stimulus's own manifest
     manifest.json, manifest.csv      every image: its factors, pair, files, sha256, settings, stats
-    pairs.csv                        every pair: how and where its two images differ
+    pairs.csv                        every pair: how and where its two images differ (and FLIP)
     exports/psychopy_conditions.csv  a PsychoPy conditions file (one row per image)
     exports/jspsych_timeline_variables.json   jsPsych ``timeline_variables`` and ``preload``
     index.html                       the set to look at: pairs side by side
@@ -173,9 +173,19 @@ def _image_stats(exr: Path) -> dict:
     return {"mean_luminance": float(y.mean()), "tear_pixels": float(ch["tear_mask"].sum())}
 
 
-def _pair_row(with_exr: Path, without_exr: Path) -> dict:
+#: FLIP's viewing condition: pixels per degree of visual angle (FLIP's default, 67, is a 0.7 m
+#: viewing distance from a 24-inch 4K display).
+FLIP_PPD = 67.0
+
+
+def _pair_row(with_exr: Path, without_exr: Path, with_png: Path, without_png: Path) -> dict:
     """How and where a pair differs: mean |difference| of linear luminance inside the tear mask,
-    in the rest of the difference mask, and the largest difference outside it (0 by design)."""
+    in the rest of the difference mask, and the largest difference outside it (0 by design);
+    and the perceptual difference of the display images by FLIP (Andersson et al. 2020) at
+    :data:`FLIP_PPD`, over the whole image and inside the tear mask."""
+    import flip_evaluator
+    import imageio.v3 as iio
+
     from render import imageio
 
     w, _ = imageio.read_exr(with_exr)
@@ -186,12 +196,18 @@ def _pair_row(with_exr: Path, without_exr: Path) -> dict:
     tear = w["tear_mask"] > 0
     diff = w["diff_mask"] > 0
     halo = diff & ~tear
+    ref, test = (iio.imread(p)[..., :3].astype(np.float32) / np.float32(255) for p in (without_png, with_png))
+    fmap, fmean, _ = flip_evaluator.evaluate(ref, test, "LDR", applyMagma=False,
+                                             parameters={"ppd": FLIP_PPD})
+    fmap = np.asarray(fmap)[..., 0]
     return {
         "tear_pixels": float(w["tear_mask"].sum()),
         "differing_pixels": int(diff.sum()),
         "mean_abs_diff_in_tear": float(d[tear].mean()) if tear.any() else 0.0,
         "mean_abs_diff_around_tear": float(d[halo].mean()) if halo.any() else 0.0,
         "max_abs_diff_outside_diff_mask": float(np.abs(rgba_w - rgba_o)[~diff].max()) if (~diff).any() else 0.0,
+        "flip_mean": float(fmean),
+        "flip_mean_in_tear": float(fmap[tear].mean()) if tear.any() else 0.0,
     }
 
 
@@ -255,7 +271,8 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None) -
         pairs.append({"pair_id": pid, "stimulus_id": w["stimulus_id"], "time": w["time"],
                       "face_label": w["face_label"], "expressions": w["expressions"], "tears": w["tears"],
                       "with_tear": w["png"], "without_tear": o["png"],
-                      **_pair_row(stim_dir / w["exr"], stim_dir / o["exr"])})
+                      **_pair_row(stim_dir / w["exr"], stim_dir / o["exr"],
+                                  stim_dir / w["png"], stim_dir / o["png"])})
         if pairs[-1]["tear_pixels"] == 0:
             log.warning("pair %s (%s; %s; %s; t = %g s): no tear is seen, the two images differ only "
                         "by the tear's shadow and light, if at all (not formed yet, or fallen away?)",

@@ -74,6 +74,8 @@ def test02_run_writes_pairs_manifests_and_exports(study_run):
     for p in pairs:  # pairs are identical outside their difference mask, and differ at the tear
         assert float(p["max_abs_diff_outside_diff_mask"]) == 0.0
         assert float(p["tear_pixels"]) > 1 and float(p["mean_abs_diff_in_tear"]) > 0
+        # FLIP sees the difference, most of all where the tear is.
+        assert 0 < float(p["flip_mean"]) < float(p["flip_mean_in_tear"]) <= 1
     with open(out / "exports" / "psychopy_conditions.csv") as fh:
         cond = list(csv.DictReader(fh))
     assert len(cond) == 4 and all((out / c["image"]).is_file() for c in cond)
