@@ -204,7 +204,7 @@ def _render_frames(stim, source, times, mode, settings, out_dir, res, on_frame, 
     encoding there too was measured slower on 2 cores: they compete with the render.
     """
     from render import imageio
-    from render.stimulus import check_tears_outside_skin
+    from render.stimulus import check_tears_outside_skin, render_image
 
     live = None  # the in-place scene
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="fxgen-png") as writer:
@@ -221,7 +221,7 @@ def _render_frames(stim, source, times, mode, settings, out_dir, res, on_frame, 
             s2 = _time.perf_counter()
             live, scene, upload_s, update_s, rebuilt = _update_scene(stim, geo, mode, live)
             res.rebuilds += int(rebuilt)
-            img, render_s = _render(scene, settings)
+            img, render_s = render_image(scene, settings)
             s4 = _time.perf_counter()
             if on_frame is not None or write_frames:
                 # encode_srgb maps NaN to 0 (none should occur; render_stimulus counts them).
@@ -264,12 +264,6 @@ def _update_scene(stim, geo, mode, live):
     return live, live.scene, live.upload_s, live.update_s, rebuilt
 
 
-def _render(scene, settings):
-    from render.stimulus import render_image
-
-    return render_image(scene, settings)
-
-
 def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25.0,
                      write_frames: bool = True, movie: bool = True, source=None,
                      variant: str | None = None) -> AnimationResult:
@@ -296,16 +290,14 @@ def render_animation(stim, out_dir, *, times=None, mode: str = "inplace", fps: f
     # is made afterwards from the frames on disk (kept in memory only without write_frames).
     kept = []
     with ExitStack() as stack:
-        on_frame = None
+        appends = []  # where each frame's display image goes
         if movie:
-            appends = [] if write_frames else [kept.append]
+            if not write_frames:
+                appends.append(kept.append)
             if _has_ffmpeg():
                 mp4_tmp = stack.enter_context(atomic_path(out_dir / "animation.mp4"))
                 appends.append(stack.enter_context(_mp4_writer(mp4_tmp, fps)))
-            if appends:
-                def on_frame(frame):
-                    for append in appends:
-                        append(frame)
+        on_frame = (lambda frame: [append(frame) for append in appends]) if appends else None
         # Each frame's meshes (trimesh objects refer to themselves through their caches) are
         # reference cycles that only a full collection frees, and full collections are rare
         # in a process this size: memory would creep up by a few MiB every 100 frames. So the

@@ -51,6 +51,19 @@ class Source:
         return FrameGeometry(t, face, [("drop", tear)], np.zeros(len(v), np.float32))
 
 
+def _setup(prefix: str):
+    """The variant, the egg, its animation source, a scratch folder and the drop's PLY there."""
+    from render.variants import use_variant
+
+    choice = use_variant("auto")
+    face = _face()
+    src = Source(face)
+    tmp = Path(tempfile.mkdtemp(prefix=prefix))
+    drop_path = tmp / "drop.ply"
+    src.at(0.0).tears[0][1].export(drop_path)
+    return choice, face, src, tmp, drop_path
+
+
 def _stim(face, res, spp, drop_path, integrator="path"):
     from render.stimulus import StimulusSpec, resolve
 
@@ -110,16 +123,11 @@ def _cli_summary(res, spp, per_frame, process_s, n):
 
 def bench(quick: bool = False) -> dict:
     from render.animate import render_animation, rss_mb
-    from render.export import export_stimulus, render_with_cli
-    from render.stimulus import GeometrySource
-    from render.variants import use_variant
+    from render.export import export_scene_dict, render_with_cli
+    from render.scene import scene_dict
+    from render.stimulus import frame_shape_specs
 
-    choice = use_variant("auto")
-    face = _face()
-    src = Source(face)
-    tmp = Path(tempfile.mkdtemp(prefix="fxgen-bench-"))
-    drop_path = tmp / "drop.ply"
-    src.at(0.0).tears[0][1].export(drop_path)
+    choice, face, src, tmp, drop_path = _setup("fxgen-bench-")
     rows = []
     rss = {}
     for (res, spp), counts in zip(CONFIGS, (FRAMES, FRAMES_HIGH)):
@@ -140,14 +148,9 @@ def bench(quick: bool = False) -> dict:
         per, cli_only = [], []
         for i, t in enumerate(np.linspace(0.0, 1.0, n)):
             start = time.perf_counter()
-            geo_stim = stim
-            from render.export import export_scene_dict
-            from render.scene import scene_dict
-            from render.stimulus import frame_shape_specs
-
             geo = src.at(float(t))
-            xml = export_scene_dict(scene_dict(geo_stim.camera, geo_stim.lights, geo_stim.settings, {}),
-                                    frame_shape_specs(geo_stim, geo, with_tear=True), tmp / f"cli_{res[0]}_{i}")
+            xml = export_scene_dict(scene_dict(stim.camera, stim.lights, stim.settings, {}),
+                                    frame_shape_specs(stim, geo, with_tear=True), tmp / f"cli_{res[0]}_{i}")
             cli_s = render_with_cli(xml, tmp / f"cli_{res[0]}_{i}.exr", variant=choice.variant,
                                     threads=None)  # `-t N` makes 3.9.1 hang after writing
             per.append(time.perf_counter() - start)
@@ -221,14 +224,8 @@ def memory_run(out: Path, frames: int = 300) -> list[float]:
     ``out/memory.md``: memory should stay flat however many frames are rendered."""
     from fxgen.fileio import atomic_path
     from render.animate import render_animation
-    from render.variants import use_variant
 
-    choice = use_variant("auto")
-    face = _face()
-    src = Source(face)
-    tmp = Path(tempfile.mkdtemp(prefix="fxgen-bench-mem-"))
-    drop_path = tmp / "drop.ply"
-    src.at(0.0).tears[0][1].export(drop_path)
+    choice, face, src, tmp, drop_path = _setup("fxgen-bench-mem-")
     stim = _stim(face, (128, 128), 4, str(drop_path))
     r = render_animation(stim, tmp / "o", times=np.linspace(0.0, 1.0, frames), mode="inplace",
                          source=src, write_frames=True, movie=True)

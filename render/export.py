@@ -108,6 +108,12 @@ def export_scene_dict(scene: dict, shape_specs, out_dir) -> Path:
     out_dir = Path(out_dir)
     (out_dir / "meshes").mkdir(parents=True, exist_ok=True)
     scene = dict(scene)
+    integrator = scene.get("integrator", {})
+    if integrator.get("type") == "tearpath":
+        log.warning("the mitsuba command line has no 'tearpath' integrator: the exported scene "
+                    "uses 'path' (the same light transport, without see-through shadow rays; "
+                    "noisier under tears)")
+        scene["integrator"] = {**integrator, "type": "path"}
     env = scene.get("environment")
     if env is not None and env.get("type") == "envmap":
         src = Path(env["filename"])
@@ -143,13 +149,7 @@ def export_stimulus(stim, out_dir, *, time: float | None = None, with_tear: bool
     geo = GeometrySource(stim).at(t)
     check_tears_outside_skin(geo.face, geo.tears)
     specs = frame_shape_specs(stim, geo, with_tear=with_tear)
-    settings = stim.settings
-    if settings.integrator == "tearpath":
-        log.warning("the mitsuba command line has no 'tearpath' integrator: the exported scene "
-                    "uses 'path' (the same light transport, without see-through shadow rays; "
-                    "noisier under tears)")
-        settings = settings.model_copy(update={"integrator": "path"})
-    scene = scene_dict(stim.camera, stim.lights, settings, {}, base_dir=stim.base_dir)
+    scene = scene_dict(stim.camera, stim.lights, stim.settings, {}, base_dir=stim.base_dir)
     return export_scene_dict(scene, specs, out_dir)
 
 

@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from fxgen import __version__
 from fxgen.config import describe_validation_error, read_toml
 from fxgen.errors import InputError
-from render import materials, presets
+from render import presets
 
 log = logging.getLogger(__name__)
 

@@ -144,16 +144,19 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _previous(out_dir: Path) -> dict[str, list[dict]]:
-    """The previous run's manifest rows, by stimulus id (empty if none or unreadable)."""
+def _previous(out_dir: Path) -> tuple[dict[str, list[dict]], dict[str, list[dict]]]:
+    """The previous run's image rows and pair rows, by stimulus id (empty if none or unreadable)."""
     try:
-        rows = json.loads((out_dir / "manifest.json").read_text())["images"]
+        manifest = json.loads((out_dir / "manifest.json").read_text())
+        images, pairs = manifest["images"], manifest["pairs"]
     except (OSError, ValueError, KeyError, TypeError):
-        return {}
-    by = {}
-    for r in rows:
-        by.setdefault(r["stimulus_id"], []).append(r)
-    return by
+        return {}, {}
+    by_image, by_pair = {}, {}
+    for r in images:
+        by_image.setdefault(r["stimulus_id"], []).append(r)
+    for r in pairs:
+        by_pair.setdefault(r["stimulus_id"], []).append(r)
+    return by_image, by_pair
 
 
 def _still_valid(rows: list[dict], stim_dir: Path) -> bool:
@@ -165,24 +168,19 @@ def _still_valid(rows: list[dict], stim_dir: Path) -> bool:
     return bool(rows)
 
 
-def _image_stats(exr: Path) -> dict:
-    from render import imageio
-
-    ch, _ = imageio.read_exr(exr)
-    y = np.stack([ch[c] for c in "RGB"], -1) @ LUMA
-    return {"mean_luminance": float(y.mean()), "tear_pixels": float(ch["tear_mask"].sum())}
-
-
 #: FLIP's viewing condition: pixels per degree of visual angle (FLIP's default, 67, is a 0.7 m
 #: viewing distance from a 24-inch 4K display).
 FLIP_PPD = 67.0
 
 
-def _pair_row(with_exr: Path, without_exr: Path, with_png: Path, without_png: Path) -> dict:
-    """How and where a pair differs: mean |difference| of linear luminance inside the tear mask,
-    in the rest of the difference mask, and the largest difference outside it (0 by design);
-    and the perceptual difference of the display images by FLIP (Andersson et al. 2020) at
-    :data:`FLIP_PPD`, over the whole image and inside the tear mask."""
+def _measure_pair(with_exr: Path, without_exr: Path, with_png: Path, without_png: Path):
+    """Each image's mean luminance, and how and where the pair differs, from one read of each
+    file: (mean luminance with, mean luminance without, the pair's metrics).
+
+    The metrics: mean |difference| of linear luminance inside the tear mask, in the rest of the
+    difference mask, the largest difference outside it (0 by design); and the perceptual
+    difference of the display images by FLIP (Andersson et al. 2020) at :data:`FLIP_PPD`, over
+    the whole image and inside the tear mask."""
     import flip_evaluator
     import imageio.v3 as iio
 
@@ -192,7 +190,8 @@ def _pair_row(with_exr: Path, without_exr: Path, with_png: Path, without_png: Pa
     o, _ = imageio.read_exr(without_exr)
     rgba_w = np.stack([w[c] for c in "RGBA"], -1)
     rgba_o = np.stack([o[c] for c in "RGBA"], -1)
-    d = np.abs((rgba_w[..., :3] - rgba_o[..., :3]) @ LUMA)
+    y_w, y_o = rgba_w[..., :3] @ LUMA, rgba_o[..., :3] @ LUMA
+    d = np.abs(y_w - y_o)
     tear = w["tear_mask"] > 0
     diff = w["diff_mask"] > 0
     halo = diff & ~tear
@@ -200,7 +199,7 @@ def _pair_row(with_exr: Path, without_exr: Path, with_png: Path, without_png: Pa
     fmap, fmean, _ = flip_evaluator.evaluate(ref, test, "LDR", applyMagma=False,
                                              parameters={"ppd": FLIP_PPD})
     fmap = np.asarray(fmap)[..., 0]
-    return {
+    return float(y_w.mean()), float(y_o.mean()), {
         "tear_pixels": float(w["tear_mask"].sum()),
         "differing_pixels": int(diff.sum()),
         "mean_abs_diff_in_tear": float(d[tear].mean()) if tear.any() else 0.0,
@@ -235,48 +234,47 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None) -
             raise InputError(f"{path}: stimulus {k} ({levels['face_label']}; {levels['expressions']}; "
                              f"{levels['tears']}): {describe_validation_error(err)}") from None
         stimuli.append((levels, resolve(spec, base_dir=base_dir, source=f"{path} stimulus {k}", face=face)))
-    previous = _previous(out_dir)
+    previous, previous_pairs = _previous(out_dir)
     images, pairs, timings = [], [], {"rendered": 0, "reused": 0, "seconds": 0.0}
     variant = None
     start = _time.perf_counter()
     for levels, stim in stimuli:
         sid = stim.id
-        if _still_valid(previous.get(sid, []), stim_dir):
+        labels = {k: levels[k] for k in ("face_label", "expressions", "tears")}
+        if previous_pairs.get(sid) and _still_valid(previous.get(sid, []), stim_dir):
             log.info("stimulus %s: files match the manifest, not rendered again", sid)
             images += [{**r, **levels} for r in previous[sid]]  # this run's factor labels
+            pairs += [{**r, **labels} for r in previous_pairs[sid]]
             timings["reused"] += 1
-        else:
-            t0 = _time.perf_counter()
-            result = render_stimulus(stim, stim_dir, pair=True)
-            variant = result.variant
-            timings["rendered"] += 1
-            log.info("stimulus %s rendered in %.1f s", sid, _time.perf_counter() - t0)
-            for p in result.pairs:
-                for img in (p.with_tear, p.without_tear):
-                    images.append({
-                        "image_id": img.image_id, "stimulus_id": sid, "pair_id": p.pair_id,
-                        "time": p.time, "tear": "with" if img.with_tear else "without",
-                        **levels,
-                        "png": img.png.name, "exr": img.exr.name,
-                        "png_sha256": _sha256(img.png), "exr_sha256": _sha256(img.exr),
-                        "spp": stim.settings.spp, "seed": stim.settings.seed,
-                        "resolution": "x".join(str(v) for v in stim.settings.resolution),
-                        "integrator": stim.settings.integrator, "variant": result.variant,
-                        "render_seconds": round(img.render_seconds, 3),
-                        **_image_stats(img.exr),
-                    })
-    for pid in dict.fromkeys(r["pair_id"] for r in images):
-        w = next(r for r in images if r["pair_id"] == pid and r["tear"] == "with")
-        o = next(r for r in images if r["pair_id"] == pid and r["tear"] == "without")
-        pairs.append({"pair_id": pid, "stimulus_id": w["stimulus_id"], "time": w["time"],
-                      "face_label": w["face_label"], "expressions": w["expressions"], "tears": w["tears"],
-                      "with_tear": w["png"], "without_tear": o["png"],
-                      **_pair_row(stim_dir / w["exr"], stim_dir / o["exr"],
-                                  stim_dir / w["png"], stim_dir / o["png"])})
-        if pairs[-1]["tear_pixels"] == 0:
+            continue
+        t0 = _time.perf_counter()
+        result = render_stimulus(stim, stim_dir, pair=True)
+        variant = result.variant
+        timings["rendered"] += 1
+        log.info("stimulus %s rendered in %.1f s", sid, _time.perf_counter() - t0)
+        for p in result.pairs:
+            w, o = p.with_tear, p.without_tear
+            lum_w, lum_o, metrics = _measure_pair(w.exr, o.exr, w.png, o.png)
+            for img, lum in ((w, lum_w), (o, lum_o)):
+                images.append({
+                    "image_id": img.image_id, "stimulus_id": sid, "pair_id": p.pair_id,
+                    "time": p.time, "tear": "with" if img.with_tear else "without",
+                    **levels,
+                    "png": img.png.name, "exr": img.exr.name,
+                    "png_sha256": _sha256(img.png), "exr_sha256": _sha256(img.exr),
+                    "spp": stim.settings.spp, "seed": stim.settings.seed,
+                    "resolution": "x".join(str(v) for v in stim.settings.resolution),
+                    "integrator": stim.settings.integrator, "variant": result.variant,
+                    "render_seconds": round(img.render_seconds, 3),
+                    "mean_luminance": lum, "tear_pixels": p.tear_pixels,  # both EXRs hold the mask
+                })
+            pairs.append({"pair_id": p.pair_id, "stimulus_id": sid, "time": p.time, **labels,
+                          "with_tear": w.png.name, "without_tear": o.png.name, **metrics})
+    for p in pairs:
+        if p["tear_pixels"] == 0:
             log.warning("pair %s (%s; %s; %s; t = %g s): no tear is seen, the two images differ only "
                         "by the tear's shadow and light, if at all (not formed yet, or fallen away?)",
-                        pid, w["face_label"], w["expressions"], w["tears"], w["time"])
+                        p["pair_id"], p["face_label"], p["expressions"], p["tears"], p["time"])
     timings["seconds"] = round(_time.perf_counter() - start, 2)
     variant = variant or (images[0]["variant"] if images else use_variant("auto").variant)
     _write_outputs(study, out_dir, images, pairs, timings, variant)
@@ -306,7 +304,7 @@ def _write_outputs(study, out_dir: Path, images, pairs, timings, variant) -> Non
 
     _write(out_dir / "manifest.json", json.dumps({"study": study.name, "description": study.description,
                                                   "spec": study.model_dump(mode="json"),
-                                                  "images": images}, indent=1))
+                                                  "images": images, "pairs": pairs}, indent=1))
     _write(out_dir / "manifest.csv", _csv_text(images))
     _write(out_dir / "pairs.csv", _csv_text(pairs))
     # PsychoPy: a conditions file for a loop (TrialHandler / Builder); `image` is relative to the
