@@ -295,12 +295,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         return args.func(args)
-    except InputError as err:
-        _console(stderr=True).print(f"[bold red]error:[/] {err}", markup=True)
-        return EXIT_BAD_INPUT
     except FxgenError as err:
-        _console(stderr=True).print(f"[bold red]error:[/] {err}", markup=True)
-        return 1
+        from rich.markup import escape
+
+        # Escaped: a message quoting a value such as [nan] or [bold] is not markup.
+        _console(stderr=True).print(f"[bold red]error:[/] {escape(str(err))}", markup=True)
+        return EXIT_BAD_INPUT if isinstance(err, InputError) else 1
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from fxgen import __version__
 from fxgen.config import describe_validation_error, read_toml
@@ -96,13 +96,14 @@ class StimulusSpec(_Model):
     #: The sampler seed (replaces the render preset's ``seed``).
     seed: int = Field(default=0, ge=0)
 
-    @model_validator(mode="after")
-    def _times(self) -> "StimulusSpec":
-        if not self.times:
-            raise ValueError("times: give at least one time")
-        if any(not np.isfinite(t) for t in self.times):
-            raise ValueError("times must be finite")
-        return self
+    @field_validator("times")
+    @classmethod
+    def _times(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if not v:
+            raise ValueError("give at least one time")
+        if any(not np.isfinite(t) for t in v):
+            raise ValueError("times must be finite numbers of seconds")
+        return v
 
 
 @dataclass(frozen=True, eq=False)

@@ -9,7 +9,7 @@ import pytest
 from fxgen import __version__
 from fxgen.cli import build_parser, main
 
-SUBCOMMANDS = ["info", "face", "preview", "mesh", "render", "animate", "export-scene"]
+SUBCOMMANDS = ["info", "face", "preview", "mesh", "render", "animate", "export-scene", "study"]
 
 
 def test01_every_subcommand_has_help_and_version(capsys):
@@ -118,3 +118,13 @@ def test11_bad_landmarks_file_exit_2_nothing_written(tmp_path, capsys):
     assert main(["preview", "--face", str(path), "--landmarks", str(lm), "--out", str(out)]) == 2
     assert "nose_tip" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_error_messages_quote_values_verbatim(tmp_path, capsys):
+    """A value that looks like console markup ([nan]) is printed as it is, and nothing is written."""
+    spec = tmp_path / "stim.toml"
+    spec.write_text("times = [nan]\n")
+    assert main(["render", str(spec), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "key 'times'" in err and "(got [nan])" in err
+    assert not (tmp_path / "out").exists()
