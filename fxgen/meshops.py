@@ -40,3 +40,23 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     acc = acc[rep]
     length = np.linalg.norm(acc, axis=1, keepdims=True)
     return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
+
+
+def mesh_cached(mesh, key: str, build):
+    """``build()``, kept in a trimesh mesh's cache (dropped when its vertices or faces change).
+
+    Falls back to calling ``build()`` every time if the mesh has no usable cache.
+    """
+    cache = getattr(mesh, "_cache", None)
+    try:
+        value = cache[key]
+    except Exception:  # no trimesh cache on this object
+        cache, value = None, None
+    if value is None:
+        value = build()
+        if cache is not None:
+            try:
+                cache[key] = value
+            except Exception:
+                pass
+    return value

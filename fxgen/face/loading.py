@@ -28,19 +28,16 @@ from typing import Any, Mapping
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
-from trimesh.triangles import closest_point as _closest_point_on_triangles
 
 from fxgen.errors import InputError
 from fxgen.face.model import Face
+from fxgen.proximity import closest_points_on_surface
 
 __all__ = [
     "SNAP_TOLERANCE_MM",
     "SUPPORTED_MESH_EXTENSIONS",
     "UNITS_MM",
-    "closest_points_on_surface",
     "load_face",
-    "mesh_cached",
     "read_landmarks",
 ]
 
@@ -56,126 +53,6 @@ SUPPORTED_MESH_EXTENSIONS: tuple[str, ...] = (".obj", ".ply", ".stl", ".glb", ".
 UNITS_MM: Mapping[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 _LANDMARK_KEYS = ("units", "points", "vertices")
-
-
-# --------------------------------------------------------------------------------------------
-# Geometry helper shared with fxgen.face.regions
-# --------------------------------------------------------------------------------------------
-
-
-def mesh_cached(mesh: trimesh.Trimesh, key: str, build):
-    """``build()``, kept in the mesh's trimesh cache (dropped when its vertices or faces change).
-
-    Falls back to calling ``build()`` every time if the mesh has no usable cache.
-    """
-    cache = getattr(mesh, "_cache", None)
-    try:
-        value = cache[key]
-    except Exception:  # no trimesh cache on this object
-        cache, value = None, None
-    if value is None:
-        value = build()
-        if cache is not None:
-            try:
-                cache[key] = value
-            except Exception:
-                pass
-    return value
-
-
-class _SurfaceIndex:
-    """Per-mesh arrays and KD-trees for :func:`closest_points_on_surface`."""
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
-        self.triangles = vertices[faces]  # (m, 3, 3)
-        self.centroids = self.triangles.mean(axis=1)
-        d = self.triangles - self.centroids[:, None, :]
-        self.radii = np.sqrt(np.einsum("mij,mij->mi", d, d).max(axis=1))
-        self.max_radius = float(self.radii.max())
-        used = np.zeros(len(vertices), dtype=bool)
-        used[faces.ravel()] = True
-        self.vertex_tree = cKDTree(vertices[used])
-        self.centroid_tree = cKDTree(self.centroids)
-        self.eps = 1e-9 * max(float(np.abs(vertices[used]).max()), 1.0)
-
-
-def surface_index(mesh: trimesh.Trimesh) -> _SurfaceIndex:
-    """The mesh's triangle arrays and KD-trees (built once, kept in the mesh's cache)."""
-    faces = np.asarray(mesh.faces, dtype=np.int64)
-    return mesh_cached(
-        mesh,
-        "fxgen.surface_index",
-        lambda: _SurfaceIndex(np.asarray(mesh.vertices, dtype=np.float64), faces),
-    )
-
-
-def surface_distance_lower_bound(mesh: trimesh.Trimesh, points: np.ndarray, k: int = 8) -> np.ndarray:
-    """(n,) numbers no larger than each point's distance to the mesh's surface (may be < 0).
-
-    A triangle lies inside the sphere about its centroid of its own radius, so its distance
-    from a point is at least (distance to centroid - radius); the ``k`` nearest centroids are
-    taken one by one and every other triangle with the largest radius.
-    """
-    index = surface_index(mesh)
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    k = int(min(k, len(index.centroids)))
-    dist, idx = index.centroid_tree.query(pts, k=k)
-    dist, idx = dist.reshape(len(pts), k), idx.reshape(len(pts), k)
-    near = (dist - index.radii[idx]).min(axis=1)
-    rest = dist[:, -1] - index.max_radius if k < len(index.centroids) else np.inf
-    return np.minimum(near, rest) - index.eps
-
-
-def closest_points_on_surface(
-    mesh: trimesh.Trimesh, points: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact closest points on a triangle mesh's surface, without rtree or embree.
-
-    The distance to the nearest vertex bounds the distance to the surface from above, so only
-    triangles whose bounding sphere (about the centroid) comes that close can hold the closest
-    point; those are found with a KD-tree over triangle centroids and projected onto exactly
-    (``trimesh.triangles.closest_point``). The trees are kept in the mesh's cache.
-
-    Parameters
-    ----------
-    mesh : trimesh.Trimesh
-        Mesh with at least one triangle.
-    points : (n, 3) or (3,) float
-        Query points, same units as the mesh.
-
-    Returns
-    -------
-    closest : (n, 3) float
-        The closest point on the surface to each query point.
-    distance : (n,) float
-        Distance from each query point to ``closest``.
-    triangle_id : (n,) int64
-        The triangle ``closest`` lies on.
-    """
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    faces = np.asarray(mesh.faces, dtype=np.int64)
-    if len(faces) == 0:
-        raise InputError("closest_points_on_surface needs a mesh with at least one triangle")
-    n = len(pts)
-    if n == 0:
-        return np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=np.int64)
-    index = surface_index(mesh)
-    eps = index.eps
-    bound, _ = index.vertex_tree.query(pts)  # >= distance to the surface
-
-    lists = index.centroid_tree.query_ball_point(pts, bound + index.max_radius + eps)
-    counts = np.fromiter((len(c) for c in lists), dtype=np.int64, count=n)
-    qi = np.repeat(np.arange(n), counts)
-    ti = np.fromiter((t for c in lists for t in c), dtype=np.int64, count=int(counts.sum()))
-    gap = np.linalg.norm(pts[qi] - index.centroids[ti], axis=1) - index.radii[ti]
-    keep = gap <= bound[qi] + eps
-    qi, ti = qi[keep], ti[keep]
-
-    candidates = _closest_point_on_triangles(index.triangles[ti], pts[qi])
-    dist = np.linalg.norm(candidates - pts[qi], axis=1)
-    order = np.lexsort((dist, qi))
-    first = order[np.r_[True, qi[order][1:] != qi[order][:-1]]]  # best per query, by qi
-    return candidates[first], dist[first], ti[first]
 
 
 # --------------------------------------------------------------------------------------------

@@ -874,27 +874,6 @@ def _raw_landmarks(A):
     return out
 
 
-def _snap(V, F, pts):
-    """Closest points on the mesh (V, F) to ``pts`` (exactly on its triangles)."""
-    import trimesh
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(V)
-    # faces incident to the nearest vertices
-    order = np.argsort(F.ravel(), kind="stable")
-    vid = F.ravel()[order]
-    starts = np.searchsorted(vid, np.arange(len(V) + 1))
-    out = []
-    for p in pts:
-        _, nn = tree.query(p, k=24)
-        fids = np.unique(np.concatenate([order[starts[i]:starts[i + 1]] // 3 for i in nn]))
-        tri = V[F[fids]]
-        cp = trimesh.triangles.closest_point(tri, np.repeat(p[None], len(fids), axis=0))
-        dd = np.linalg.norm(cp - p, axis=1)
-        out.append(cp[np.argmin(dd)])
-    return np.array(out)
-
-
 def _eye_parts(A):
     import trimesh
 
@@ -915,7 +894,10 @@ def _eye_parts(A):
 
 def _build(vals):
     """Build (skin V, F, landmarks dict) for parameter values ``vals``."""
+    import trimesh
+
     from fxgen.face.refine import refine
+    from fxgen.proximity import closest_points_on_surface
 
     A = _anatomy(vals)
     V, F = _base_mesh(A, BASE_GRID_MM, FACE_GRID_MM)
@@ -946,7 +928,8 @@ def _build(vals):
             V[off] = _bisect_onto(A, V[off])
     lm = {}
     names = list(raw)
-    snapped = _snap(V, F, np.array([raw[k] for k in names]))
+    snapped, _, _ = closest_points_on_surface(trimesh.Trimesh(V, F, process=False),
+                                              np.array([raw[k] for k in names]))
     for k, p in zip(names, snapped):
         lm[k] = p
     # the nose tip is the most forward skin point

@@ -20,8 +20,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from fxgen.errors import InputError
-from fxgen.face.loading import closest_points_on_surface, mesh_cached
 from fxgen.face.model import Face
+from fxgen.meshops import mesh_cached, vertex_normals, weld_representatives
+from fxgen.proximity import closest_points_on_surface
 
 __all__ = ["REGION_SHAPES", "Region", "region_from_landmarks", "region_from_vertices"]
 
@@ -115,32 +116,10 @@ class Region:
 # --------------------------------------------------------------------------------------------
 
 
-def _weld_representatives(vertices: np.ndarray) -> np.ndarray:
-    """(n,) for each vertex the lowest id of a vertex at exactly the same position."""
-    _, first, inverse = np.unique(vertices + 0.0, axis=0, return_index=True, return_inverse=True)
-    return first[inverse.reshape(-1)]
-
-
 def _face_area_vectors(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(m, 3) face normals scaled by twice the face area (right-hand winding)."""
     tri = vertices[faces]
     return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-
-
-def _vertex_normals(
-    vertices: np.ndarray, faces: np.ndarray, area_vectors: np.ndarray, rep: np.ndarray
-) -> np.ndarray:
-    """(n, 3) unit, area-weighted vertex normals, shared by coincident (welded) vertices.
-
-    Vertices that no face uses get a zero vector.
-    """
-    n = len(vertices)
-    corner = rep[faces.T.ravel()]  # (3m,) corners, corner-major
-    weights = np.tile(area_vectors, (3, 1))  # (3m, 3)
-    acc = np.stack([np.bincount(corner, weights[:, k], minlength=n) for k in range(3)], axis=1)
-    acc = acc[rep]
-    length = np.linalg.norm(acc, axis=1, keepdims=True)
-    return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
 
 
 def _skin_geometry(skin: trimesh.Trimesh):
@@ -151,8 +130,8 @@ def _skin_geometry(skin: trimesh.Trimesh):
         faces = np.asarray(skin.faces, dtype=np.int64)
         area_vectors = _face_area_vectors(vertices, faces)
         centroids = vertices[faces].mean(axis=1)
-        rep = _weld_representatives(vertices)
-        vnormals = _vertex_normals(vertices, faces, area_vectors, rep)
+        rep = weld_representatives(vertices)
+        vnormals = vertex_normals(vertices, faces)
         return vertices, faces, area_vectors, centroids, rep, vnormals
 
     return mesh_cached(skin, "fxgen.region_geometry", build)

@@ -66,7 +66,8 @@ from scipy.spatial import cKDTree
 from fxgen.errors import FxgenError, InputError
 from fxgen.face.model import Face
 from fxgen.mls import moving_least_squares
-from fxgen.tears._surface import SkinPatch, crop_faces, vertex_normals
+from fxgen.meshops import vertex_normals
+from fxgen.proximity import SkinPatch, crop_faces
 from fxgen.tears.spec import TearSpec
 
 __all__ = [

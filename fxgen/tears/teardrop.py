@@ -20,7 +20,7 @@ import trimesh
 
 from fxgen.errors import InputError
 from fxgen.face.model import Face
-from fxgen.tears._surface import SkinPatch, crop_faces
+from fxgen.proximity import SkinPatch, crop_faces
 from fxgen.tears.spec import TearSpec
 
 __all__ = [

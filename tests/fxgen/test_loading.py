@@ -14,10 +14,10 @@ from fxgen.errors import InputError, MissingLandmarkError
 from fxgen.face.loading import (
     SNAP_TOLERANCE_MM,
     SUPPORTED_MESH_EXTENSIONS,
-    closest_points_on_surface,
     load_face,
     read_landmarks,
 )
+from fxgen.proximity import closest_points_on_surface
 
 FORMATS = ("obj", "ply", "glb", "stl")
 UNITS = {"cm": 10.0, "m": 1000.0, 25.4: 25.4}

@@ -9,7 +9,8 @@ from scipy.spatial import cKDTree
 from _tear_faces import ellipsoid_head
 from fxgen.errors import InputError, MissingLandmarkError
 from fxgen.tears import shedding_tear, skin_wetness, tear_meshes, tear_path
-from fxgen.tears._surface import SkinPatch, ray_triangle_hits, vertex_normals
+from fxgen.meshops import vertex_normals
+from fxgen.proximity import SkinPatch
 from fxgen.tears.shedding import (
     _polyline_coords,
     _shedding_tear,
@@ -27,6 +28,26 @@ SD_TOL = 2e-3
 
 SPEC = TearSpec(kind="shed", side="left", path_length_mm=30.0, roughness=0.08, seed=3)
 TIMES = (0.0, 0.4, 0.8, 1.2)
+
+
+def ray_triangle_hits(origins, directions, triangles, max_t=np.inf):
+    """Nearest hit (q,) of each ray with any of its candidate triangles (q, c, 3, 3)
+    (Moller-Trumbore; ``inf`` where none within ``max_t``)."""
+    o = origins[:, None, :]
+    d = np.broadcast_to(directions[:, None, :], triangles.shape[:2] + (3,))
+    e1 = triangles[:, :, 1] - triangles[:, :, 0]
+    e2 = triangles[:, :, 2] - triangles[:, :, 0]
+    pv = np.cross(d, e2)
+    det = np.einsum("qcd,qcd->qc", e1, pv)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    tv = o - triangles[:, :, 0]
+    u = np.einsum("qcd,qcd->qc", tv, pv) * inv
+    qv = np.cross(tv, e1)
+    v = np.einsum("qcd,qcd->qc", d, qv) * inv
+    t = np.einsum("qcd,qcd->qc", e2, qv) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t <= max_t)
+    return np.where(hit, t, np.inf).min(axis=1)
 
 
 @pytest.fixture(scope="module")

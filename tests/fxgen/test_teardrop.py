@@ -8,7 +8,7 @@ import pytest
 from _tear_faces import ellipsoid_head
 from fxgen.errors import InputError, MissingLandmarkError
 from fxgen.tears import drip_state, load_tear, place_teardrop, tear_meshes, teardrop
-from fxgen.tears._surface import SkinPatch
+from fxgen.proximity import SkinPatch
 from fxgen.tears.spec import TearSpec, tear_from_dict
 from fxgen.tears.teardrop import GRAVITY_MM_S2
 
