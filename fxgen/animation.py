@@ -18,46 +18,30 @@
   ``mesh.extras.targetNames`` (Blender names its shape keys after them);
 * ``manifest.json``: the times, each layer's paper ``t`` and envelope per frame, and the files.
 
-Every file is written atomically (temporary name, then rename).  :func:`parse_times` reads a
-times spec; :func:`add_mesh_arguments` / :func:`run_mesh` are the ``fxgen mesh`` command.
+The files are written into a staging folder and moved into place together at the end: a
+frame that fails leaves nothing behind.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import math
-import re
 import struct
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from fxgen.fileio import atomic_path
 from fxgen.errors import InputError
 from fxgen.face.model import Face
-from fxgen.layers import Deformer, Layer, prepare, vertex_normals
+from fxgen.fileio import staged_dir
+from fxgen.layers import Deformer
+from fxgen.meshops import vertex_normals
+from fxgen.spec.times import parse_times
 
-__all__ = [
-    "MAX_FRAMES",
-    "GRID_TOLERANCE",
-    "parse_times",
-    "write_animation",
-    "AnimationFiles",
-    "read_glb",
-    "read_accessor",
-    "add_mesh_arguments",
-    "run_mesh",
-]
+__all__ = ["AnimationFiles", "read_accessor", "read_glb", "write_animation"]
 
 log = logging.getLogger(__name__)
-
-#: Most frames one animation may have (the weights animation holds frames^2 floats).
-MAX_FRAMES: int = 2000
-
-#: ``stop`` of ``start:stop:step`` is included when it lies this close (in steps) to the grid.
-GRID_TOLERANCE: float = 1e-9
 
 _GLB_MAGIC = 0x46546C67  # "glTF"
 _CHUNK_JSON = 0x4E4F534A
@@ -73,110 +57,6 @@ _MATERIAL_COLOURS = {
     "pupil": (0.02, 0.02, 0.02, 1.0),
     "cornea": (1.0, 1.0, 1.0, 0.08),
 }
-
-
-# --------------------------------------------------------------------------------------------
-# Times
-# --------------------------------------------------------------------------------------------
-
-
-def _number(text: str, spec: str, what: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise InputError(f"times {spec!r}: {what} {text.strip()!r} is not a number") from None
-    if not math.isfinite(v):
-        raise InputError(f"times {spec!r}: {what} must be finite, got {text.strip()!r}")
-    return v
-
-
-def _check_times(arr: np.ndarray, spec) -> np.ndarray:
-    if arr.ndim != 1 or arr.size == 0:
-        raise InputError(f"times {spec!r}: expected at least one time (a 1-D list of seconds)")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(f"times {spec!r}: every time must be finite")
-    if arr.size > MAX_FRAMES:
-        raise InputError(f"times {spec!r}: {arr.size} frames, more than MAX_FRAMES={MAX_FRAMES}")
-    if arr.size > 1 and not np.all(np.diff(arr) > 0):
-        k = int(np.flatnonzero(np.diff(arr) <= 0)[0])
-        raise InputError(
-            f"times {spec!r}: times must increase strictly (time {k + 1} = {arr[k + 1]!r} "
-            f"follows {arr[k]!r})"
-        )
-    return arr
-
-
-def parse_times(spec) -> np.ndarray:
-    """Animation times (s) from a spec.
-
-    Parameters
-    ----------
-    spec : str, float or sequence of float
-        ``"start:stop:step"`` (``step > 0``, ``stop >= start``; ``stop`` included when it lies on
-        the grid within :data:`GRID_TOLERANCE` steps), a single number ``"1.5"``, or a comma
-        list ``"0,0.5,1"`` (strictly increasing).  Numbers and sequences are taken as they are.
-
-    Returns
-    -------
-    (k,) float64
-        Strictly increasing, finite, at most :data:`MAX_FRAMES`.
-
-    Raises
-    ------
-    InputError
-        A malformed spec, with what is wrong.
-
-    Examples
-    --------
-    >>> parse_times("0:1:0.25").tolist()
-    [0.0, 0.25, 0.5, 0.75, 1.0]
-    """
-    if isinstance(spec, (bool, np.bool_)):
-        raise InputError(f"times {spec!r}: expected a number, a list or 'start:stop:step'")
-    if isinstance(spec, (int, float, np.integer, np.floating)):
-        return _check_times(np.array([float(spec)]), spec)
-    if not isinstance(spec, str):
-        try:
-            arr = np.asarray(spec, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError(f"times {spec!r}: expected numbers") from None
-        return _check_times(arr.reshape(-1) if arr.ndim == 0 else arr, spec)
-    text = spec.strip()
-    if not text:
-        raise InputError("times '': empty; expected 'start:stop:step', a number or a comma list")
-    if ":" in text:
-        parts = text.split(":")
-        if len(parts) != 3:
-            raise InputError(f"times {spec!r}: expected start:stop:step (3 numbers), got {len(parts)}")
-        start, stop, step = (_number(p, spec, w) for p, w in zip(parts, ("start", "stop", "step")))
-        if not step > 0:
-            raise InputError(f"times {spec!r}: step must be > 0, got {step!r}")
-        if stop < start:
-            raise InputError(f"times {spec!r}: stop {stop!r} is before start {start!r}")
-        k = (stop - start) / step
-        if k + 1 > MAX_FRAMES:
-            raise InputError(
-                f"times {spec!r}: {int(k) + 1} frames, more than MAX_FRAMES={MAX_FRAMES}"
-            )
-        n = int(math.floor(k + GRID_TOLERANCE)) + 1
-        arr = start + step * np.arange(n, dtype=np.float64)
-        if abs(k - round(k)) <= GRID_TOLERANCE:
-            arr[-1] = stop
-        return _check_times(arr, spec)
-    items = [s for s in re.split(r"\s*,\s*", text)]
-    if any(not s for s in items):
-        raise InputError(f"times {spec!r}: empty item in the comma list")
-    return _check_times(np.array([_number(s, spec, "time") for s in items]), spec)
-
-
-# --------------------------------------------------------------------------------------------
-# Atomic files
-# --------------------------------------------------------------------------------------------
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
 
 
 # --------------------------------------------------------------------------------------------
@@ -458,198 +338,107 @@ def _one_ring(faces: np.ndarray, ids: np.ndarray, n: int) -> np.ndarray:
     return np.flatnonzero(member)
 
 
-def write_animation(face: Face, deformer_or_layers, times, out_dir, *, ply: bool = True,
-                    glb: bool = True, info: dict | None = None, tears=()) -> AnimationFiles:
-    """Write the animated face: PLY frames, ``animation.glb`` and ``manifest.json``.
+def write_animation(source, times, out_dir, *, ply: bool = True, glb: bool = True,
+                    info: dict | None = None) -> AnimationFiles:
+    """Write the animated face: PLY frames, ``animation.glb`` and ``manifest.json``, all of them
+    or (when a frame fails) none.
 
     Parameters
     ----------
-    face : Face
-        The rest face (its skin is deformed; its parts are static).
-    deformer_or_layers : Deformer or sequence of Layer
-        A :class:`~fxgen.layers.Deformer` prepared for ``face``, or layers to prepare.
+    source : fxgen.frames.FrameSource
+        The face, its expression layers and its tears: each tear is built on each frame's
+        skin, so it follows it (one PLY per tear per frame, ``<tear>_<frame>.ply``, and in the
+        GLB one node per tear per frame shown only at its own time).
     times : str, float or sequence of float
-        Animation times (s), see :func:`parse_times`.
+        Animation times (s), see :func:`fxgen.spec.times.parse_times`.
     out_dir : path
         Output folder (created).
     ply, glb : bool
         Whether to write the PLY frames / the GLB.
     info : dict, optional
         Extra JSON-serialisable entries for the manifest (e.g. expression names).
-    tears : sequence of fxgen.tears.TearSpec, optional
-        Tears built on each frame's deformed skin (so they follow it): one PLY per tear per
-        frame (``<tear>_<frame>.ply``) and, in the GLB, one node per tear per frame shown only
-        at its own time.
 
     Returns
     -------
     AnimationFiles
+        The paths the files have in ``out_dir``.
 
     Raises
     ------
     InputError
-        A bad times spec, a deformer made for another face, or a layer error.
+        A bad times spec, a layer error, or a tear that cannot be built.
     """
-    times = parse_times(times)
-    if isinstance(deformer_or_layers, Deformer):
-        deformer = deformer_or_layers
-        if deformer.face is not face and (
-            deformer.rest_vertices.shape != np.shape(face.skin.vertices)
-            or not np.array_equal(deformer.rest_vertices, face.skin.vertices)
-        ):
-            raise InputError("write_animation: the deformer was prepared for another face")
-    else:
-        layers = list(deformer_or_layers)
-        if not all(isinstance(la, Layer) for la in layers):
-            raise InputError("write_animation: expected a Deformer or a sequence of Layer")
-        deformer = prepare(face, layers)
+    times = np.asarray(parse_times(times), dtype=np.float64)
+    face = source.face
+    deformer = source.deformer if source.deformer is not None else Deformer(face, [])
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     skin_faces = np.asarray(face.skin.faces, dtype=np.int64)
     n = len(face.skin.vertices)
     rest_n = vertex_normals(face.skin.vertices, skin_faces)
     nrm_ids = _one_ring(skin_faces, deformer.vertex_ids, n)
     digits = max(4, len(str(len(times) - 1)))
     names = [f"frame_{k:0{digits}d}" for k in range(len(times))]
-    frame_paths: list[Path] = []
-    tear_paths: list[Path] = []
-    tear_frames: list[list] = []
+    frame_names: list[str] = []
+    tear_names: list[str] = []
+    tear_frames: list[tuple] = []
     tear_counts: list[dict] = []
     d_pos, d_nrm = [], []
-    buf = deformer.new_buffer()
-    for k, t in enumerate(times):
-        verts = deformer.deform(float(t), out=buf)
-        if ply:
-            path = out / f"{names[k]}.ply"
-            _write_atomic(path, _ply_bytes(verts, skin_faces))
-            frame_paths.append(path)
-        if tears:
-            from fxgen.tears import tear_meshes
-
-            frame_face = face.with_skin_vertices(np.asarray(verts, dtype=np.float64))
-            meshes = tear_meshes(frame_face, tears, float(t))
-            tear_frames.append(meshes)
-            tear_counts.append({n: [len(m.vertices), len(m.faces)] for n, m in meshes})
+    with staged_dir(out) as stage:
+        for k, t in enumerate(times):
+            frame = source.at(float(t), wetness=False)
+            verts = np.asarray(frame.face.skin.vertices, dtype=np.float64)
             if ply:
-                for name, mesh in meshes:
-                    path = out / f"{name}_{names[k]}.ply"
-                    _write_atomic(path, _ply_bytes(mesh.vertices, mesh.faces))
-                    tear_paths.append(path)
+                frame_names.append(f"{names[k]}.ply")
+                (stage / frame_names[-1]).write_bytes(_ply_bytes(verts, skin_faces))
+            if source.tear_specs or source.mesh_tears:
+                tear_frames.append(frame.tears)
+                tear_counts.append({m: [len(x.vertices), len(x.faces)] for m, x in frame.tears})
+                if ply:
+                    for name, mesh in frame.tears:
+                        tear_names.append(f"{name}_{names[k]}.ply")
+                        (stage / tear_names[-1]).write_bytes(_ply_bytes(mesh.vertices, mesh.faces))
+            if glb:
+                rest_u = deformer.rest_vertices[deformer.vertex_ids]
+                d_pos.append((verts[deformer.vertex_ids].astype(np.float32)
+                              - rest_u.astype(np.float32)))
+                nn = vertex_normals(verts, skin_faces)
+                d_nrm.append((nn[nrm_ids] - rest_n[nrm_ids]).astype(np.float32))
         if glb:
-            rest_u = deformer.rest_vertices[deformer.vertex_ids]
-            d_pos.append((verts[deformer.vertex_ids].astype(np.float32)
-                          - rest_u.astype(np.float32)))
-            nn = vertex_normals(verts, skin_faces)
-            d_nrm.append((nn[nrm_ids] - rest_n[nrm_ids]).astype(np.float32))
-    glb_path = None
-    if glb:
-        glb_path = out / "animation.glb"
-        _write_atomic(glb_path, _build_glb(face, deformer, times, d_pos, d_nrm, nrm_ids, names,
-                                           tear_frames))
-    manifest = {
-        "generator": "fxgen.animation",
-        "face": {"source": face.source, "skin_vertices": n, "skin_faces": len(skin_faces),
-                 "parts": sorted(face.parts)},
-        "times": [float(t) for t in times],
-        "deformed_vertices": int(len(deformer.vertex_ids)),
-        "layers": [
-            {
-                "name": pl.name,
-                "patterns": [t.pattern for t in pl.layer.terms],
-                "region_vertices": int(len(pl.region.vertex_ids)),
-                "valid_vertices": int(len(pl.vertex_ids)),
-                "amplitude_mm": pl.layer.amplitude_mm,
-                "paper_t": [float(pl.paper_t(t)) for t in times],
-                "envelope": [float(pl.layer.schedule.envelope(t)) for t in times],
-            }
-            for pl in deformer.layers
-        ],
-        "tears": {
-            "specs": [spec.model_dump(mode="json") for spec in tears],
-            "vertices_faces_per_frame": tear_counts,
-        },
-        "files": {
-            "frames": [p.name for p in frame_paths],
-            "tear_frames": [p.name for p in tear_paths],
-            "glb": glb_path.name if glb_path else None,
-            "glb_layout": "root node 'face' (scale 0.001, mm to m) > skin node with one sparse "
-                          "morph target per frame + static part nodes; animation 'play': "
-                          "LINEAR weights, weight 1 on target k at times[k]; tears: one node "
-                          "per tear per frame, STEP scale 1 at its own time and 0 elsewhere",
-        },
-    }
-    if info:
-        manifest.update(info)
-    manifest_path = out / "manifest.json"
-    _write_atomic(manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
-    return AnimationFiles(tuple(frame_paths), glb_path, manifest_path, times)
-
-
-# --------------------------------------------------------------------------------------------
-# The `fxgen mesh` command
-# --------------------------------------------------------------------------------------------
-
-
-def add_mesh_arguments(parser) -> None:
-    """Add the ``fxgen mesh`` options (the face-source options are the caller's)."""
-    g = parser.add_argument_group("expression and animation")
-    g.add_argument("--expression", action="append", default=[], metavar="NAME_OR_FILE",
-                   help="expression preset name (scenes/expressions) or TOML file; repeatable, "
-                        "the layers of all combine")
-    g.add_argument("--times", default="0:2:0.04",
-                   help="animation times in s: start:stop:step, a number or a comma list "
-                        "(default 0:2:0.04)")
-    g.add_argument("--out", type=Path, required=True, help="output folder")
-    g.add_argument("--valid-fraction", type=float, default=None,
-                   help="override every layer's valid_fraction, in (0, 1]")
-    g.add_argument("--seed-layers", type=int, default=None,
-                   help="override every layer's valid-vertex seed (layer i gets seed + i)")
-    g.add_argument("--tear", action="append", default=[], metavar="KIND_OR_PRESET",
-                   help="a tear: 'shed' or 'drip' (on --side), a preset (scenes/tears) or a "
-                        "TOML file; repeatable")
-    g.add_argument("--side", choices=("left", "right"), default="left",
-                   help="the subject's side for --tear shed/drip (default left)")
-    g.add_argument("--no-frames", action="store_true", help="write no PLY frames")
-    g.add_argument("--no-glb", action="store_true", help="write no animation.glb")
-
-
-def run_mesh(args, face: Face) -> int:
-    """Run ``fxgen mesh`` on ``face``: load the expressions, deform, write the files."""
-    import time as _time
-
-    from rich.console import Console
-
-    from fxgen.expressions import combine_layers, load_expression
-
-    from fxgen.tears import default_tear, load_tear
-
-    if not args.expression and not args.tear:
-        raise InputError("fxgen mesh needs at least one --expression or --tear")
-    start = _time.perf_counter()
-    times = parse_times(args.times)
-    tears = [default_tear(t, args.side) if t in ("shed", "drip") else load_tear(t)
-             for t in args.tear]
-    exprs = [load_expression(e) for e in args.expression]
-    layers = list(combine_layers(exprs))
-    changes = {}
-    if args.valid_fraction is not None:
-        changes["valid_fraction"] = args.valid_fraction
-    if changes or args.seed_layers is not None:
-        layers = [
-            la.with_options(**changes, **({} if args.seed_layers is None
-                                          else {"seed": args.seed_layers + i}))
-            for i, la in enumerate(layers)
-        ]
-    deformer = prepare(face, layers)
-    files = write_animation(
-        face, deformer, times, args.out, ply=not args.no_frames, glb=not args.no_glb,
-        info={"expressions": [{"name": e.name, "source": str(e.source)} for e in exprs]},
-        tears=tears,
-    )
-    con = Console(highlight=False)
-    con.print(
-        f"{len(times)} frames of {', '.join([e.name for e in exprs] + list(args.tear))} "
-        f"({len(layers)} layers, {len(deformer.vertex_ids)} of {len(face.skin.vertices)} skin "
-        f"vertices move) -> {args.out} ({_time.perf_counter() - start:.1f} s)"
-    )
-    return 0
+            (stage / "animation.glb").write_bytes(
+                _build_glb(face, deformer, times, d_pos, d_nrm, nrm_ids, names, tear_frames))
+        tear_specs = [t.model_dump(mode="json") for t in source.tear_specs]
+        manifest = {
+            "generator": "fxgen.animation",
+            "face": {"source": face.source, "skin_vertices": n, "skin_faces": len(skin_faces),
+                     "parts": sorted(face.parts)},
+            "times": [float(t) for t in times],
+            "deformed_vertices": int(len(deformer.vertex_ids)),
+            "layers": [
+                {
+                    "name": pl.name,
+                    "patterns": [t.pattern for t in pl.layer.terms],
+                    "region_vertices": int(len(pl.region.vertex_ids)),
+                    "valid_vertices": int(len(pl.vertex_ids)),
+                    "amplitude_mm": pl.layer.amplitude_mm,
+                    "paper_t": [float(pl.paper_t(t)) for t in times],
+                    "envelope": [float(pl.layer.schedule.envelope(t)) for t in times],
+                }
+                for pl in deformer.layers
+            ],
+            "tears": {"specs": tear_specs, "vertices_faces_per_frame": tear_counts},
+            "files": {
+                "frames": frame_names,
+                "tear_frames": tear_names,
+                "glb": "animation.glb" if glb else None,
+                "glb_layout": "root node 'face' (scale 0.001, mm to m) > skin node with one "
+                              "sparse morph target per frame + static part nodes; animation "
+                              "'play': LINEAR weights, weight 1 on target k at times[k]; tears: "
+                              "one node per tear per frame, STEP scale 1 at its own time and 0 "
+                              "elsewhere",
+            },
+        }
+        if info:
+            manifest.update(info)
+        (stage / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return AnimationFiles(tuple(out / f for f in frame_names),
+                          out / "animation.glb" if glb else None, out / "manifest.json", times)

@@ -17,3 +17,8 @@ class MissingLandmarkError(InputError, KeyError):
 
     def __str__(self) -> str:  # KeyError quotes its message; keep it readable
         return str(self.args[0]) if self.args else ""
+
+
+class Interrupted(FxgenError):
+    """The user stopped a run (Ctrl-C); the message says how far it got. Nothing half-written
+    is left behind, and what is complete stays."""

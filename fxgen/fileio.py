@@ -1,11 +1,42 @@
-"""Files written whole or not at all: a temporary name beside the target, then a rename."""
+"""Files written whole or not at all, with the permissions the user's umask gives.
+
+* :func:`atomic_path`: one file, written to a temporary name beside the target and renamed.
+* :func:`staged_dir`: a set of files, written into a hidden staging folder inside the output
+  folder and moved into place together when every one of them is done; when anything fails
+  (an error, Ctrl-C) the staging folder is removed and the output folder is as it was.
+
+New files get mode ``0o666 & ~umask`` (``0o644`` under the usual umask 022), as files made with
+``open()`` do: ``tempfile`` would make them ``0o600``, unreadable to a lab's web server.
+"""
 
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
+
+__all__ = ["STAGING_PREFIX", "atomic_path", "file_mode", "remove_stale_staging", "staged_dir"]
+
+#: Name prefix of staging folders (followed by the writing process's id).
+STAGING_PREFIX = ".fxgen-staging-"
+
+
+def _read_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: The umask when fxgen was imported (reading it means setting it, so it is read once, before
+#: any writer thread exists).
+_UMASK = _read_umask()
+
+
+def file_mode(directory: bool = False) -> int:
+    """The mode a new file (or folder) gets under the process's umask."""
+    return (0o777 if directory else 0o666) & ~_UMASK
 
 
 @contextmanager
@@ -17,10 +48,76 @@ def atomic_path(path: Path):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
+    try:
+        os.fchmod(fd, file_mode())
+    finally:
+        os.close(fd)
     try:
         yield Path(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_staging(folder: Path) -> int:
+    """Remove staging folders in ``folder`` left by processes that no longer run (killed while
+    writing); the number removed."""
+    removed = 0
+    for entry in Path(folder).glob(STAGING_PREFIX + "*"):
+        pid = entry.name[len(STAGING_PREFIX):].split("-")[0]
+        if entry.is_dir() and pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(entry, ignore_errors=True)
+            removed += 1
+    return removed
+
+
+def _missing_parents(path: Path) -> list[Path]:
+    out = []
+    while not path.exists():
+        out.append(path)
+        if path.parent == path:
+            break
+        path = path.parent
+    return out
+
+
+@contextmanager
+def staged_dir(out_dir):
+    """Yield a staging folder; when the block succeeds, move everything in it into ``out_dir``
+    (same relative paths, each file replaced atomically), else remove it.
+
+    On failure, folders this call created for ``out_dir`` are removed again if they are empty,
+    so a failed command leaves no trace.
+    """
+    out_dir = Path(out_dir)
+    created = _missing_parents(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale_staging(out_dir)
+    stage = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out_dir))
+    ok = False
+    try:
+        yield stage
+        for src in sorted(p for p in stage.rglob("*") if p.is_file()):
+            dst = out_dir / src.relative_to(stage)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, dst)
+        ok = True
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+        if not ok:
+            for folder in created:  # deepest first
+                try:
+                    folder.rmdir()
+                except OSError:
+                    break

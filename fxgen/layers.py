@@ -1,6 +1,6 @@
 """Pattern layers: the paper's pattern functions over skin regions, animated in time (§3).
 
-A :class:`Layer` is the paper's *pattern function*: a primary function ``P = p1 + p2 + ...``
+A layer (:class:`fxgen.spec.expression.Layer`, data) is the paper's *pattern function*: a primary function ``P = p1 + p2 + ...``
 (each term a basic pattern of :mod:`fxgen.patterns` with its parameters and a weight) over a
 region of skin, times a *damping* function that falls to zero at the region border, displacing
 the region's vertices along their (rest-pose) normals.  :func:`prepare` turns a face and a list
@@ -49,7 +49,7 @@ Amplitude (``amplitude_mm``)
     forehead); as ``t`` runs the paper's own dynamics change it too (the eye pouch decays like
     ``1/t``).
 
-Schedule (:class:`Schedule`)
+Schedule (:class:`fxgen.spec.expression.Schedule`)
     Animation time ``time`` (s) maps to the paper's ``t = t0 + rate * (time - onset)`` for
     ``time >= onset`` and ``t = t0`` before (``t0 >= 0``, ``rate >= 0``, so ``t >= 0`` always:
     the dimple and eye pouch need it; the default ``t0 = 1`` keeps the eye pouch's ``1/t``
@@ -81,31 +81,27 @@ from __future__ import annotations
 import logging
 import math
 import numbers
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from fxgen import patterns
-from fxgen.meshops import vertex_normals, weld_representatives
 from fxgen.errors import InputError, MissingLandmarkError
 from fxgen.face.model import Face
+from fxgen.meshops import vertex_normals
+from fxgen.spec.expression import Layer, Term
 
 __all__ = [
     "DEPTH_PARAMETERS",
     "OFFSET_MODES",
     "MAX_VALID_CELL_ITERATIONS",
-    "Term",
-    "Schedule",
-    "RegionSpec",
-    "Layer",
     "PreparedLayer",
     "Deformer",
     "prepare",
     "damping",
     "smootherstep",
     "valid_subset",
-    "vertex_normals",
     "vertex_areas",
 ]
 
@@ -230,268 +226,6 @@ def valid_subset(local_xy: np.ndarray, fraction: float, seed: int) -> np.ndarray
     extra = rest[np.argsort(priority[rest], kind="stable")[: n - len(first)]]
     chosen[extra] = True
     return np.flatnonzero(chosen).astype(np.int64)
-
-
-# --------------------------------------------------------------------------------------------
-# Layer description (frozen values)
-# --------------------------------------------------------------------------------------------
-
-
-def _finite(value, what: str, *, low=None, high=None, low_open=False, allow_inf=False) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise InputError(f"{what} must be a number, got {value!r} ({type(value).__name__})")
-    v = float(value)
-    if math.isnan(v) or (math.isinf(v) and not allow_inf):
-        raise InputError(f"{what} must be finite, got {value!r}")
-    if low is not None and (v <= low if low_open else v < low):
-        raise InputError(f"{what} must be {'>' if low_open else '>='} {low:g}, got {value!r}")
-    if high is not None and v > high:
-        raise InputError(f"{what} must be <= {high:g}, got {value!r}")
-    return v
-
-
-@dataclass(frozen=True)
-class Term:
-    """One basic pattern of the primary function ``P = sum(weight * pattern(x, y, t))``.
-
-    Attributes
-    ----------
-    pattern : str
-        A key of :data:`fxgen.patterns.PATTERNS`.
-    params : Mapping[str, float]
-        Exactly that pattern's parameters (``PATTERNS[pattern].params``).
-    weight : float
-        Multiplies the term (default 1).
-    """
-
-    pattern: str
-    params: Mapping[str, float] = field(default_factory=dict)
-    weight: float = 1.0
-
-
-@dataclass(frozen=True)
-class Schedule:
-    """Maps animation time (s) to the paper's ``t`` and to the envelope weight.
-
-    Attributes
-    ----------
-    onset : float
-        Animation time (s) at which the layer starts to appear.
-    ramp : float
-        Seconds from 0 to full weight (smootherstep), ``>= 0``.
-    hold : float
-        Seconds at full weight, ``>= 0``; may be ``inf`` (never released).
-    release : float
-        Seconds from full weight back to 0, ``>= 0``.
-    rate : float
-        Paper-``t`` per second, ``>= 0``.
-    t0 : float
-        The paper's ``t`` at onset (and before), ``>= 0``; default 1.
-    """
-
-    onset: float = 0.0
-    ramp: float = 0.3
-    hold: float = math.inf
-    release: float = 0.3
-    rate: float = 1.0
-    t0: float = 1.0
-
-    def __post_init__(self) -> None:
-        _finite(self.onset, "schedule.onset")
-        _finite(self.ramp, "schedule.ramp", low=0.0)
-        _finite(self.hold, "schedule.hold", low=0.0, allow_inf=True)
-        _finite(self.release, "schedule.release", low=0.0)
-        _finite(self.rate, "schedule.rate", low=0.0)
-        _finite(self.t0, "schedule.t0", low=0.0)
-
-    def paper_t(self, time):
-        """The paper's ``t`` at animation ``time`` (s): ``t0 + rate * max(time - onset, 0)``.
-
-        Parameters
-        ----------
-        time : float or array_like of float, shape ``S``
-
-        Returns
-        -------
-        float or ndarray of float, shape ``S``
-        """
-        time = np.asarray(time, dtype=np.float64)
-        return (self.t0 + self.rate * np.maximum(time - self.onset, 0.0))[()]
-
-    def envelope(self, time):
-        """The weight ``w(time)`` in [0, 1] (see the class docstring).
-
-        Parameters
-        ----------
-        time : float or array_like of float, shape ``S``
-
-        Returns
-        -------
-        float or ndarray of float, shape ``S``
-            0 before onset, smootherstep up over ``ramp``, 1 over ``hold``, down over
-            ``release``, 0 after.
-        """
-        time = np.asarray(time, dtype=np.float64)
-        since = time - self.onset
-        up = np.where(since >= self.ramp, 1.0,
-                      smootherstep(since / self.ramp) if self.ramp > 0 else 0.0)
-        up = np.where(since < 0, 0.0, up)
-        if math.isinf(self.hold):
-            return up[()]
-        after = since - self.ramp - self.hold
-        if self.release > 0:
-            down = 1.0 - smootherstep(after / self.release)
-        else:
-            down = np.where(after >= 0, 0.0, 1.0)
-        return np.where(after > 0, np.minimum(up, down), up)[()]
-
-
-@dataclass(frozen=True)
-class RegionSpec:
-    """Where a layer acts: the arguments of :func:`fxgen.face.regions.region_from_landmarks`.
-
-    Attributes
-    ----------
-    center : str or (3,) float
-        Landmark name or point (mm).
-    extents_mm : (2,) float
-        Half extents along (u, v), mm.
-    shape : str
-        ``"ellipse"`` or ``"rectangle"``.
-    u_toward : str or (3,) float or None
-        Landmark or point that ``u`` points toward (before ``angle_deg``).
-    angle_deg : float
-        Rotation of ``u`` about the normal, counter-clockwise seen from outside.
-    offset_mm : (2,) float
-        Shift of the region centre along (u, v), mm.
-    max_normal_angle_deg : float
-        See ``region_from_landmarks``.
-    mirror : bool
-        This is the mirror image (across the face's ``x = 0`` plane) of the region described for
-        the other side: ``angle_deg`` is negated, a point ``center`` / ``u_toward`` has its x
-        negated, and one local axis is negated (``v`` if ``u_toward`` is given, whose mirror
-        keeps ``u`` and reverses handedness through ``v``; else ``u``, since the default ``u``
-        is world +x on both sides), in ``offset_mm``, in ``pattern_origin_mm`` and in the
-        pattern's coordinates.  Landmark names are not changed here (see
-        :mod:`fxgen.expressions` for ``{side}`` names).
-    """
-
-    center: object
-    extents_mm: tuple[float, float]
-    shape: str = "ellipse"
-    u_toward: object = None
-    angle_deg: float = 0.0
-    offset_mm: tuple[float, float] = (0.0, 0.0)
-    max_normal_angle_deg: float = 75.0
-    mirror: bool = False
-
-    @property
-    def mirror_axis(self) -> int | None:
-        """The local axis (0: u, 1: v) negated for a mirrored region; None if not mirrored."""
-        if not self.mirror:
-            return None
-        return 1 if self.u_toward is not None else 0
-
-
-@dataclass(frozen=True)
-class Layer:
-    """A pattern function over a region, animated by a schedule.
-
-    Attributes
-    ----------
-    name : str
-        Unique name (messages, manifests).
-    region : RegionSpec or fxgen.face.regions.Region
-        Where it acts (a ``Region`` is used as it is, for the face it was made on).
-    terms : tuple of Term
-        The primary function's basic patterns, at least one.
-    amplitude_mm : float
-        Peak-to-peak displacement (mm) at ``t = t0`` with reference depth parameters
-        (module docstring), ``> 0``.
-    x_scale_mm, y_scale_mm : float
-        Millimetres of skin per unit of the paper's ``x`` / ``y``, ``> 0``
-        (``y_scale_mm`` defaults to ``x_scale_mm``).
-    pattern_origin_mm : (2,) float
-        Where the paper's origin lies in the region's local frame (mm).
-    schedule : Schedule
-        Time mapping and envelope.
-    plateau : float
-        Inner plateau of the damping, in [0, 1).
-    offset : str
-        ``"mean"``, ``"max"`` or ``"min"`` (:data:`OFFSET_MODES`).
-    valid_fraction : float
-        Fraction of region vertices displaced, in (0, 1].
-    seed : int
-        Seed of the valid-vertex choice.
-    """
-
-    name: str
-    region: object
-    terms: tuple[Term, ...]
-    amplitude_mm: float = 0.5
-    x_scale_mm: float = 5.0
-    y_scale_mm: float | None = None
-    pattern_origin_mm: tuple[float, float] = (0.0, 0.0)
-    schedule: Schedule = field(default_factory=Schedule)
-    plateau: float = 0.5
-    offset: str = "mean"
-    valid_fraction: float = 1.0
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise InputError(f"layer name must be a non-empty string, got {self.name!r}")
-        where = f"layer {self.name!r}"
-        terms = tuple(self.terms) if isinstance(self.terms, (list, tuple)) else (self.terms,)
-        if not terms:
-            raise InputError(f"{where}: terms is empty (expected at least one pattern term)")
-        object.__setattr__(self, "terms", terms)
-        _finite(self.amplitude_mm, f"{where}: amplitude_mm", low=0.0, low_open=True)
-        _finite(self.x_scale_mm, f"{where}: x_scale_mm", low=0.0, low_open=True)
-        if self.y_scale_mm is None:
-            object.__setattr__(self, "y_scale_mm", float(self.x_scale_mm))
-        _finite(self.y_scale_mm, f"{where}: y_scale_mm", low=0.0, low_open=True)
-        po = tuple(self.pattern_origin_mm)
-        if len(po) != 2:
-            raise InputError(f"{where}: pattern_origin_mm must be 2 numbers, got {po!r}")
-        for k, v in enumerate(po):
-            _finite(v, f"{where}: pattern_origin_mm[{k}]")
-        object.__setattr__(self, "pattern_origin_mm", (float(po[0]), float(po[1])))
-        _finite(self.plateau, f"{where}: plateau", low=0.0)
-        if not self.plateau < 1.0:
-            raise InputError(f"{where}: plateau must be < 1, got {self.plateau!r}")
-        if self.offset not in OFFSET_MODES:
-            raise InputError(
-                f"{where}: offset is {self.offset!r}; valid: {', '.join(OFFSET_MODES)}"
-            )
-        _finite(self.valid_fraction, f"{where}: valid_fraction", low=0.0, low_open=True, high=1.0)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
-            raise InputError(f"{where}: seed must be an integer >= 0, got {self.seed!r}")
-        if not isinstance(self.schedule, Schedule):
-            raise InputError(f"{where}: schedule must be a Schedule, got {self.schedule!r}")
-        for i, term in enumerate(terms):
-            _check_term(where, i, term, self.schedule.t0)
-
-    def with_options(self, **changes) -> "Layer":
-        """A copy with some fields replaced (validated again)."""
-        return replace(self, **changes)
-
-
-def _check_term(where: str, i: int, term: Term, t0: float) -> None:
-    """Validate a term through fxgen.patterns, naming the layer and the term."""
-    if not isinstance(term, Term):
-        raise InputError(f"{where}: terms[{i}] must be a Term, got {term!r}")
-    key = f"{where}: terms[{i}]"
-    if term.pattern not in patterns.PATTERNS:
-        raise InputError(
-            f"{key}: unknown pattern {term.pattern!r}; valid patterns: "
-            f"{', '.join(sorted(patterns.PATTERNS))}"
-        )
-    _finite(term.weight, f"{key} ({term.pattern}): weight")
-    try:
-        patterns.evaluate(term.pattern, 0.5, 0.25, t0, **dict(term.params))
-    except (TypeError, ValueError) as err:
-        raise InputError(f"{key} ({term.pattern}): {err}") from None
 
 
 def _reference_params(term: Term) -> dict[str, float]:
@@ -705,15 +439,9 @@ class PreparedLayer:
 
 
 def _build_region(face: Face, layer: Layer):
-    from fxgen.face.regions import Region, region_from_landmarks
+    from fxgen.face.regions import region_from_landmarks
 
     spec = layer.region
-    if isinstance(spec, Region):
-        return spec
-    if not isinstance(spec, RegionSpec):
-        raise InputError(
-            f"layer {layer.name!r}: region must be a RegionSpec or a Region, got {spec!r}"
-        )
 
     def mirror_point(p):
         if p is None or isinstance(p, str) or not spec.mirror:
@@ -748,8 +476,7 @@ def _pattern_coordinates(layer: Layer, region) -> tuple[np.ndarray, np.ndarray]:
     """The paper's (x, y) of the region's vertices for this layer."""
     xy = np.array(region.local_xy, dtype=np.float64)
     origin = np.array(layer.pattern_origin_mm, dtype=np.float64)
-    spec = layer.region
-    axis = spec.mirror_axis if isinstance(spec, RegionSpec) else None
+    axis = layer.region.mirror_axis
     if axis is not None:
         origin[axis] = -origin[axis]
     xy -= origin
@@ -936,7 +663,9 @@ class Deformer:
         (m,) ndarray of the kernel dtype
             An internal buffer, overwritten by the next call (copy it to keep it).
         """
-        time = _finite(time, "time")
+        time = float(time)
+        if not math.isfinite(time):
+            raise InputError(f"time must be finite, got {time!r}")
         s = self._s
         if len(self.layers) == 1 and self._identity[0]:
             return self.layers[0].displacement(time, out=s)

@@ -1,6 +1,6 @@
 """Writing faces to mesh files: PLY, OBJ, GLB, with a landmarks file beside them.
 
-Files are written whole or not at all (temporary name, then rename). The skin keeps its vertex
+The mesh and its landmarks file are written together or not at all. The skin keeps its vertex
 order in every format. PLY holds one mesh, so a PLY gets the skin alone; OBJ and GLB hold the
 skin and every part as named objects. The landmarks file (``<stem>.landmarks.json``, millimetres)
 is the format :func:`fxgen.face.load_face` reads, so an exported head loads back as it was.
@@ -14,7 +14,7 @@ from pathlib import Path
 import trimesh
 
 from fxgen.errors import InputError
-from fxgen.fileio import atomic_path
+from fxgen.fileio import staged_dir
 
 MESH_FORMATS: tuple[str, ...] = (".ply", ".obj", ".glb")
 
@@ -46,10 +46,9 @@ def write_face(face, path: Path) -> list[Path]:
         data = sc.export(file_type=ext[1:])
     if isinstance(data, str):
         data = data.encode()
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
     lm_path = landmarks_path(path)
     payload = {"units": "mm", "points": {k: [float(x) for x in v] for k, v in face.landmarks.items()}}
-    with atomic_path(lm_path) as tmp:
-        tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    with staged_dir(path.parent) as stage:  # both files, or neither
+        (stage / path.name).write_bytes(data)
+        (stage / lm_path.name).write_text(json.dumps(payload, indent=2) + "\n")
     return [path, lm_path]

@@ -46,15 +46,15 @@ from typing import Callable, Mapping
 import numpy as np
 
 from fxgen.errors import InputError
+from fxgen.spec.expression import (
+    PATTERN_PARAMETERS, ParamRange,
+)
 
 __all__ = [
     "DIMPLE_ARG_FLOOR",
     "EYE_POUCH_T_MIN",
-    "FOREHEAD_ALPHA_MAX",
-    "EYE_POUCH_GAMMA_MAX",
     "BASELINE_GRID_N",
     "BASELINE_EXTENT",
-    "ParamRange",
     "PatternInfo",
     "PATTERNS",
     "paper_angle",
@@ -79,13 +79,6 @@ DIMPLE_ARG_FLOOR: float = 1e-6
 #: ``x + alpha*t`` and ``y + beta*t`` use ``t`` unchanged.
 EYE_POUCH_T_MIN: float = 1e-3
 
-#: Largest ``|alpha|`` of the forehead pattern.  The forehead's exponent is at most ``2*|alpha|``,
-#: so ``|alpha| <= 350`` keeps ``exp`` (at most ``e^700``, about 1e304) finite.
-FOREHEAD_ALPHA_MAX: float = 350.0
-
-#: Largest ``gamma`` of the eye pouch: ``2^1000 / EYE_POUCH_T_MIN`` (about 1e304) is finite.
-EYE_POUCH_GAMMA_MAX: float = 1000.0
-
 #: Default sample grid of :func:`baseline`: ``BASELINE_GRID_N x BASELINE_GRID_N`` cell midpoints of
 #: the square ``[-BASELINE_EXTENT, BASELINE_EXTENT]^2`` (midpoints avoid ``x = 0`` and the origin).
 BASELINE_GRID_N: int = 64
@@ -97,35 +90,6 @@ _LOG_FLOAT_MAX = float(np.log(np.finfo(np.float64).max))  # about 709.78
 # --------------------------------------------------------------------------------------------
 # Parameter metadata and validation
 # --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ParamRange:
-    """An interval of valid values of one scalar parameter.
-
-    Attributes
-    ----------
-    low, high : float
-        Bounds; ``-inf`` / ``inf`` mean unbounded (the value must still be finite).
-    low_open, high_open : bool
-        Whether the bound itself is excluded.
-    """
-
-    low: float = -np.inf
-    high: float = np.inf
-    low_open: bool = False
-    high_open: bool = False
-
-    def contains(self, value: float) -> bool:
-        """Whether the finite number ``value`` lies in the interval."""
-        above = value > self.low if self.low_open else value >= self.low
-        below = value < self.high if self.high_open else value <= self.high
-        return bool(above and below)
-
-    def __str__(self) -> str:
-        lo = "(" if (self.low_open or np.isinf(self.low)) else "["
-        hi = ")" if (self.high_open or np.isinf(self.high)) else "]"
-        return f"{lo}{self.low:g}, {self.high:g}{hi}"
 
 
 _ANY = ParamRange()
@@ -146,7 +110,8 @@ class PatternInfo:
     meanings : mapping of str to str
         What each parameter does, as the paper describes it.
     ranges : mapping of str to ParamRange
-        Valid values of each parameter (always finite as well); enforced by ``func``.
+        Valid values of each parameter (always finite as well); enforced by ``func``. Names
+        and ranges are :data:`fxgen.spec.expression.PATTERN_PARAMETERS`, the one table of them.
     formula : str
         The height ``z`` as implemented.
     t_domain : str
@@ -525,56 +490,57 @@ PATTERNS: dict[str, PatternInfo] = {
     "forehead": PatternInfo(
         name="forehead",
         func=forehead,
-        params=("alpha", "beta"),
+        params=tuple(PATTERN_PARAMETERS["forehead"]),
         meanings={"alpha": "controls depth of wrinkles",
                   "beta": "describes the style of wrinkles"},
-        ranges={"alpha": ParamRange(-FOREHEAD_ALPHA_MAX, FOREHEAD_ALPHA_MAX), "beta": _ANY},
+        ranges=PATTERN_PARAMETERS["forehead"],
         formula="exp(alpha*|sin((x^2+y^2) - t*sin(arctan(y/x))) - sin(beta*arctan(y/x))|)",
     ),
     "eye_corner": PatternInfo(
         name="eye_corner",
         func=eye_corner,
-        params=("alpha", "beta", "gamma"),
+        params=tuple(PATTERN_PARAMETERS["eye_corner"]),
         meanings={"alpha": "describes depth of eye corner wrinkles",
                   "beta": "a preset constant",
                   "gamma": "controls the number of eye corner wrinkles"},
-        ranges={"alpha": _ANY, "beta": _ANY, "gamma": _ANY},
+        ranges=PATTERN_PARAMETERS["eye_corner"],
         formula="alpha*exp(beta*|sqrt(x^2+y^2) - t*sin(gamma*arctan(y/x))|)",
     ),
     "cheek": PatternInfo(
         name="cheek",
         func=cheek,
-        params=("alpha", "beta"),
+        params=tuple(PATTERN_PARAMETERS["cheek"]),
         meanings={"alpha": "describes depth of cheek wrinkles",
                   "beta": "controls the number of cheek wrinkles"},
-        ranges={"alpha": _ANY, "beta": _ANY},
+        ranges=PATTERN_PARAMETERS["cheek"],
         formula="alpha*sin(beta*sqrt(x^2+y^2) + t)",
     ),
     "frown": PatternInfo(
         name="frown",
         func=frown,
-        params=("alpha", "beta"),
+        params=tuple(PATTERN_PARAMETERS["frown"]),
         meanings={"alpha": "controls depth of frown wrinkles",
                   "beta": "controls distance between wrinkles"},
-        ranges={"alpha": _ANY, "beta": ParamRange(0.0, np.inf, low_open=True)},
+        ranges=PATTERN_PARAMETERS["frown"],
         formula="alpha*sin(x*y/(beta + t))",
         t_domain="finite t with beta + t > 0",
     ),
     "dimple": PatternInfo(
         name="dimple",
         func=dimple,
-        params=(),
+        params=tuple(PATTERN_PARAMETERS["dimple"]),
+        ranges=PATTERN_PARAMETERS["dimple"],
         formula="log(max(x^2 + y^2 + t, DIMPLE_ARG_FLOOR))",
         t_domain="finite t >= 0",
     ),
     "eye_pouch": PatternInfo(
         name="eye_pouch",
         func=eye_pouch,
-        params=("alpha", "beta", "gamma"),
+        params=tuple(PATTERN_PARAMETERS["eye_pouch"]),
         meanings={"alpha": "describes trembling styles",
                   "beta": "describes trembling styles",
                   "gamma": "controls the height of the trembling skin that is sticking out"},
-        ranges={"alpha": _ANY, "beta": _ANY, "gamma": ParamRange(0.0, EYE_POUCH_GAMMA_MAX)},
+        ranges=PATTERN_PARAMETERS["eye_pouch"],
         formula="|cos(x + alpha*t) + cos(y + beta*t)|^gamma / max(t, EYE_POUCH_T_MIN)",
         t_domain="finite t >= 0",
     ),

@@ -1,9 +1,9 @@
-"""Export a stimulus's scene as Mitsuba XML plus PLY meshes, for the ``mitsuba`` command line.
+"""A stimulus's scene as Mitsuba XML plus PLY meshes, for the ``mitsuba`` command line.
 
 The XML is written from the same scene dict that fxgen renders (:func:`render.scene.scene_dict`),
-with every mesh replaced by a ``ply`` shape whose file Mitsuba's own ``Mesh.write_ply`` wrote
-(positions, normals, faces and per-vertex attributes such as ``vertex_wetness``). An environment
-map is copied beside the XML. Every file is written whole or not at all.
+with every mesh replaced by a ``ply`` shape whose bytes Mitsuba's own ``Mesh.write_ply`` made
+(positions, normals, faces and per-vertex attributes such as ``vertex_wetness``), in memory: the
+files are :mod:`outputs`' to write. An environment map is referenced beside the XML.
 
 Mitsuba 3.9.1 ships no dict-to-XML writer (there is no ``mitsuba.python.xml``), so
 :func:`dict_to_xml` is ours: it covers the plugin types fxgen's scenes use.
@@ -18,8 +18,6 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
-
-from fxgen.fileio import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -96,17 +94,18 @@ def dict_to_xml(scene: dict) -> str:
     return '<?xml version="1.0" encoding="utf-8"?>\n' + "\n".join(_element(None, scene, "")) + "\n"
 
 
-def export_scene_dict(scene: dict, shape_specs, out_dir) -> Path:
-    """Write ``scene`` (its meshes given as :class:`render.scene.ShapeSpec`) to ``out_dir``.
+def scene_files(scene: dict, shape_specs) -> tuple[dict[str, bytes], dict[str, str]]:
+    """The files of ``scene`` (its meshes given as :class:`render.scene.ShapeSpec`), in memory.
 
     ``scene`` is a scene dict without meshes (as :func:`render.scene.scene_dict` gives for an
-    empty ``shapes``); each shape spec becomes ``meshes/<key>.ply`` plus a ``ply`` shape.
-    Returns the path of ``scene.xml``.
+    empty ``shapes``); each shape spec becomes ``meshes/<key>.ply`` plus a ``ply`` shape, an
+    environment map ``textures/<name>``. Returns ``({relative path: bytes}, {relative path:
+    source file to copy})``: ``scene.xml`` and the meshes, and the environment map.
     """
+    import mitsuba as mi
+
     from render.scene import build_shapes
 
-    out_dir = Path(out_dir)
-    (out_dir / "meshes").mkdir(parents=True, exist_ok=True)
     scene = dict(scene)
     integrator = scene.get("integrator", {})
     if integrator.get("type") == "tearpath":
@@ -114,43 +113,35 @@ def export_scene_dict(scene: dict, shape_specs, out_dir) -> Path:
                     "uses 'path' (the same light transport, without see-through shadow rays; "
                     "noisier under tears)")
         scene["integrator"] = {**integrator, "type": "path"}
+    files: dict[str, bytes] = {}
+    copies: dict[str, str] = {}
     env = scene.get("environment")
     if env is not None and env.get("type") == "envmap":
-        src = Path(env["filename"])
-        dst = out_dir / "textures" / src.name
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(dst) as tmp:
-            shutil.copyfile(src, tmp)
-        scene["environment"] = {**env, "filename": f"textures/{src.name}"}
+        rel = f"textures/{Path(env['filename']).name}"
+        copies[rel] = env["filename"]
+        scene["environment"] = {**env, "filename": rel}
     meshes = build_shapes(shape_specs)
     for spec in shape_specs:
         rel = f"meshes/{spec.key}.ply"
-        with atomic_path(out_dir / rel) as tmp:
-            meshes[spec.key].write_ply(str(tmp))
+        stream = mi.MemoryStream()
+        meshes[spec.key].write_ply(stream)
+        files[rel] = bytes(stream.raw_buffer())
         shape = {"type": "ply", "filename": rel, "bsdf": spec.bsdf}
         if spec.interior is not None:
             shape["interior"] = spec.interior
         scene[spec.key] = shape
-    path = out_dir / "scene.xml"
-    with atomic_path(path) as tmp:
-        tmp.write_text(dict_to_xml(scene), encoding="utf-8")
-    return path
+    files["scene.xml"] = dict_to_xml(scene).encode("utf-8")
+    return files, copies
 
 
-def export_stimulus(stim, out_dir, *, time: float | None = None, with_tear: bool = True,
-                    variant: str | None = None) -> Path:
-    """Export one image of a stimulus (its first time unless ``time``) as XML + PLY."""
+def stimulus_scene_files(renderer, frame, *, with_tear: bool = True):
+    """The files of one image of a stimulus (see :func:`scene_files`): ``renderer`` is the
+    stimulus's :class:`render.pair.Renderer`, ``frame`` the geometry at its time."""
     from render.scene import scene_dict
-    from render.stimulus import GeometrySource, check_tears_outside_skin, frame_shape_specs
-    from render.variants import use_variant
 
-    use_variant(variant or stim.settings.variant)
-    t = stim.spec.times[0] if time is None else float(time)
-    geo = GeometrySource(stim).at(t)
-    check_tears_outside_skin(geo.face, geo.tears)
-    specs = frame_shape_specs(stim, geo, with_tear=with_tear)
-    scene = scene_dict(stim.camera, stim.lights, stim.settings, {}, base_dir=stim.base_dir)
-    return export_scene_dict(scene, specs, out_dir)
+    stim = renderer.stim
+    scene = scene_dict(stim.camera, stim.lights, stim.settings, {})
+    return scene_files(scene, renderer.shape_specs(frame, with_tear=with_tear))
 
 
 def mitsuba_cli() -> list[str]:

@@ -33,6 +33,8 @@ import logging
 import drjit as dr  # module globals: dr.syntax recompiles the methods below against them
 import mitsuba as mi
 
+from fxgen.constants import WATER_IOR
+
 log = logging.getLogger(__name__)
 
 NAME = "tearpath"
@@ -76,7 +78,7 @@ def _integrator_class():
             self.rr_depth = int(props.get("rr_depth", 5))
             self.hide_emitters = bool(props.get("hide_emitters", False))
             self.interfaces = int(props.get("shadow_interfaces", 8))
-            self.ior = float(props.get("shadow_ior", 1.333))
+            self.ior = float(props.get("shadow_ior", WATER_IOR))
 
         def aov_names(self):
             return []

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fxgen.constants import CORNEA_IOR, LUMA_REC709, SKIN_IOR, WATER_IOR
 from fxgen.errors import InputError
 
 #: Skin tone anchors: tone -> linear sRGB albedo.
@@ -19,12 +20,6 @@ SKIN_TONE_ANCHORS: tuple[tuple[float, tuple[float, float, float]], ...] = (
     (0.6, (0.28, 0.16, 0.10)),
     (1.0, (0.10, 0.058, 0.042)),
 )
-#: Index of refraction of skin's outer layer (stratum corneum), about 1.4 to 1.55.
-SKIN_IOR = 1.4
-#: Water, for tears.
-WATER_IOR = 1.333
-#: Cornea (Gullstrand's schematic eye).
-CORNEA_IOR = 1.376
 
 
 def _principled_specular(ior: float) -> float:
@@ -121,7 +116,7 @@ def part_bsdf(material: str, *, iris_color=(0.16, 0.085, 0.035)) -> dict:
             "type": "principled",
             "base_color": rgb((0.72, 0.68, 0.64)),
             "roughness": 0.25,
-            "specular": _principled_specular(1.376),
+            "specular": _principled_specular(CORNEA_IOR),
         }
     if material == "iris":
         return {"type": "diffuse", "reflectance": rgb(iris_color)}
@@ -133,7 +128,8 @@ def part_bsdf(material: str, *, iris_color=(0.16, 0.085, 0.035)) -> dict:
 
 
 def water_bsdf() -> dict:
-    """Tear water: a smooth dielectric interface, IOR 1.333, for closed shells."""
+    """Tear water: a smooth dielectric interface (:data:`fxgen.constants.WATER_IOR`), for
+    closed shells."""
     return {"type": "dielectric", "int_ior": WATER_IOR, "ext_ior": 1.0}
 
 
@@ -166,8 +162,7 @@ JENSEN_SKIN1_SIGMA_A = (0.032, 0.17, 0.48)
 #: GGX roughness (alpha) of the skin's dielectric boundary, dry and wet.
 SKIN_BOUNDARY_ALPHA = 0.35
 WET_BOUNDARY_ALPHA = 0.08
-#: Rec. 709 luminance weights of linear sRGB.
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
+_LUMA = np.array(LUMA_REC709)
 
 
 def dipole_diffuse_albedo(sigma_s_reduced, sigma_a, ior: float = SKIN_IOR) -> np.ndarray:

@@ -98,7 +98,6 @@ def set_scene_geometry(params, shape_id: str, vertices, faces=None, normals=None
     grown to 642 and back renders right), so a growing tear never needs a scene rebuild.
     ``update=False`` lets a caller batch several meshes into one ``params.update()``.
     """
-    import mitsuba as mi
 
     arrays = {"vertex_positions": np.asarray(vertices, dtype=np.float32)}
     if faces is not None:

@@ -1,19 +1,18 @@
 """Pure builders from presets to Mitsuba scene dicts (the ``mi.load_dict`` convention).
 
-Only :func:`face_shapes` touches geometry (through :mod:`render.mesh_adapter`); the rest are
-plain dicts that can be checked without rendering. Transforms need a Mitsuba variant set.
+:func:`shape_specs` turns a face, its tears and the skin's wetness into plain mesh records;
+:func:`build_shapes` makes Mitsuba meshes of them (through :mod:`render.mesh_adapter`); the
+rest are plain dicts that can be checked without rendering. Transforms need a Mitsuba variant
+set.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-
 import numpy as np
 
-from fxgen.errors import InputError
+from fxgen.spec.scene import CameraPreset, LightRig, RenderSettings
 from render import materials
-from render.presets import CameraPreset, LightRig, RenderSettings
 
 
 def _look_at(origin, target, up):
@@ -54,8 +53,9 @@ def integrator_dict(settings: RenderSettings) -> dict:
             "hide_emitters": True}
 
 
-def light_dicts(rig: LightRig, *, base_dir: Path | None = None) -> dict[str, dict]:
-    """Emitters of a rig: rectangles facing their targets, and the environment."""
+def light_dicts(rig: LightRig) -> dict[str, dict]:
+    """Emitters of a rig: rectangles facing their targets, and the environment (an environment
+    map's file as the resolved stimulus names it: absolute, checked to be an HDR image)."""
     import mitsuba as mi
 
     out: dict[str, dict] = {}
@@ -71,12 +71,7 @@ def light_dicts(rig: LightRig, *, base_dir: Path | None = None) -> dict[str, dic
     if env is not None and env.kind == "constant":
         out["environment"] = {"type": "constant", "radiance": materials.rgb(env.radiance)}
     elif env is not None and env.kind == "envmap":
-        path = Path(env.filename or "")
-        if base_dir is not None and not path.is_absolute():
-            path = base_dir / path
-        if not path.is_file():
-            raise InputError(f"environment map file {path} does not exist")
-        out["environment"] = {"type": "envmap", "filename": str(path), "scale": env.scale}
+        out["environment"] = {"type": "envmap", "filename": str(env.filename), "scale": env.scale}
     return out
 
 
@@ -167,30 +162,14 @@ def build_shapes(specs) -> dict:
     }
 
 
-def face_shapes(face, *, tears=(), wetness=None, skin_model: str = "principled",
-                wet: bool | None = None, tear_absorption=None) -> dict:
-    """Mitsuba meshes for a face's skin, parts and tears.
-
-    Keys are ``skin``, ``part_<name>`` and ``tear_<name>`` (dots become underscores: Mitsuba
-    reserves them). ``tears`` is a sequence of ``(name, trimesh.Trimesh)`` closed water shells;
-    ``wetness`` an optional (n_skin,) array in [0, 1] that darkens and glosses the skin.
-    See :func:`shape_specs` for the other options.
-    """
-    return build_shapes(shape_specs(face, tears=tears, wetness=wetness, skin_model=skin_model,
-                                    wet=wet, tear_absorption=tear_absorption))
-
-
-def scene_dict(
-    camera: CameraPreset, rig: LightRig, settings: RenderSettings, shapes: dict,
-    *, base_dir: Path | None = None,
-) -> dict:
+def scene_dict(camera: CameraPreset, rig: LightRig, settings: RenderSettings, shapes: dict) -> dict:
     """The whole scene dict: integrator, sensor, emitters and the given shapes."""
     scene = {
         "type": "scene",
         "integrator": integrator_dict(settings),
         "sensor": sensor_dict(camera, settings),
     }
-    scene.update(light_dicts(rig, base_dir=base_dir))
+    scene.update(light_dicts(rig))
     scene.update(shapes)
     return scene
 

@@ -173,3 +173,14 @@ def use_variant(requested: str = "auto") -> VariantChoice:
     level = logging.WARNING if choice.variant.startswith("scalar") and requested == "auto" else logging.INFO
     log.log(level, "Mitsuba variant %s: %s", choice.variant, choice.reason)
     return choice
+
+
+def versions() -> dict[str, str]:
+    """The versions every result records: fxgen's, Mitsuba's and drjit's."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from fxgen import __version__
+
+    return {"fxgen_version": __version__, "mitsuba_version": mi.__version__,
+            "drjit_version": dr.__version__}

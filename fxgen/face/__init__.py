@@ -17,6 +17,8 @@ _WHERE = {
     "Region": "fxgen.face.regions",
     "region_from_landmarks": "fxgen.face.regions",
     "region_from_vertices": "fxgen.face.regions",
+    "egg": "fxgen.face.synthetic",
+    "grid_face": "fxgen.face.synthetic",
 }
 
 __all__ = sorted(_WHERE)

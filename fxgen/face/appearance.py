@@ -44,7 +44,24 @@ def _front_facing(face: Face) -> np.ndarray:
 
 
 def brow_density(face: Face, *, seed: int = 0) -> np.ndarray | None:
-    """(n_skin,) eyebrow hair density in [0, 1], or None if the face lacks the eye corners."""
+    """(n_skin,) eyebrow hair density in [0, 1] (read-only), or None if the face lacks the eye
+    corners; computed once per face."""
+    return face.memo(("brow_density", seed), lambda: _frozen(_brow_density(face, seed)))
+
+
+def lip_density(face: Face) -> np.ndarray | None:
+    """(n_skin,) vermilion density in [0, 1] (read-only), or None if the face lacks the mouth
+    corners; computed once per face."""
+    return face.memo(("lip_density",), lambda: _frozen(_lip_density(face)))
+
+
+def _frozen(a):
+    if a is not None:
+        a.setflags(write=False)
+    return a
+
+
+def _brow_density(face: Face, seed: int) -> np.ndarray | None:
     if any(name not in face.landmarks for name in BROW_LANDMARKS):
         return None
     v = np.asarray(face.skin.vertices, dtype=np.float64)
@@ -73,8 +90,7 @@ def brow_density(face: Face, *, seed: int = 0) -> np.ndarray | None:
     return np.clip(out * texture, 0.0, 1.0)
 
 
-def lip_density(face: Face) -> np.ndarray | None:
-    """(n_skin,) vermilion density in [0, 1], or None if the face lacks the mouth corners."""
+def _lip_density(face: Face) -> np.ndarray | None:
     if any(name not in face.landmarks for name in LIP_LANDMARKS):
         return None
     v = np.asarray(face.skin.vertices, dtype=np.float64)

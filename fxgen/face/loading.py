@@ -29,12 +29,12 @@ from typing import Any, Mapping
 import numpy as np
 import trimesh
 
+from fxgen.constants import DEFAULT_SKIN_TONE, SNAP_TOLERANCE_MM
 from fxgen.errors import InputError
 from fxgen.face.model import Face
 from fxgen.proximity import closest_points_on_surface
 
 __all__ = [
-    "SNAP_TOLERANCE_MM",
     "SUPPORTED_MESH_EXTENSIONS",
     "UNITS_MM",
     "load_face",
@@ -42,9 +42,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-#: A landmark point farther than this from the (scaled) surface is an error, in millimetres.
-SNAP_TOLERANCE_MM: float = 5.0
 
 #: Mesh file extensions :func:`load_face` reads (lower case; the test is case-insensitive).
 SUPPORTED_MESH_EXTENSIONS: tuple[str, ...] = (".obj", ".ply", ".stl", ".glb", ".gltf")
@@ -405,7 +402,7 @@ def load_face(
     path,
     landmarks=None,
     *,
-    skin_tone: float = 0.3,
+    skin_tone: float = DEFAULT_SKIN_TONE,
     snap_tolerance_mm: float = SNAP_TOLERANCE_MM,
 ) -> Face:
     """A :class:`~fxgen.face.model.Face` from a user's mesh file and landmarks file.
@@ -442,7 +439,7 @@ def load_face(
         0 (very light) to 1 (very dark).
     snap_tolerance_mm : float
         Largest distance, in mm, from a landmark point to the surface
-        (:data:`SNAP_TOLERANCE_MM`, 5 mm, by default).
+        (:data:`fxgen.constants.SNAP_TOLERANCE_MM`, 5 mm, by default).
 
     Returns
     -------

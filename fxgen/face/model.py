@@ -6,6 +6,7 @@ own left and right (the subject's left is +x).
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping
@@ -13,6 +14,7 @@ from typing import Mapping
 import numpy as np
 import trimesh
 
+from fxgen.constants import DEFAULT_SKIN_TONE
 from fxgen.errors import MissingLandmarkError
 
 #: The landmarks every face is expected to carry (features name the ones they need).
@@ -83,7 +85,7 @@ class Face:
     skin: trimesh.Trimesh
     landmarks: Mapping[str, np.ndarray]
     parts: Mapping[str, Part] = field(default_factory=dict)
-    skin_tone: float = 0.3
+    skin_tone: float = DEFAULT_SKIN_TONE
     source: str = "procedural"
     params: Mapping[str, float] = field(default_factory=dict)
 
@@ -139,6 +141,20 @@ class Face:
         if key not in self._memo:
             self._memo[key] = build()
         return self._memo[key]
+
+    def fingerprint(self) -> dict:
+        """What identifies the face's geometry and look, as JSON-able data: a hash of its skin
+        and parts, its tone, source and parameters (for a face given in code, not by a spec)."""
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(self.skin.vertices, np.float64).tobytes())
+        h.update(np.ascontiguousarray(self.skin.faces, np.int64).tobytes())
+        for name in sorted(self.parts):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(self.parts[name].mesh.vertices, np.float64).tobytes())
+        params = {k: (float(v) if isinstance(v, (int, float, np.number)) else v)
+                  for k, v in self.params.items()}
+        return {"skin_sha256": h.hexdigest(), "skin_tone": float(self.skin_tone),
+                "source": str(self.source), "params": params}
 
     def skin_vertex_faces(self) -> tuple[np.ndarray, np.ndarray]:
         """The skin's vertex-to-triangle incidence as CSR arrays ``(indptr, triangles)``: the

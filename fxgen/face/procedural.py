@@ -23,7 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fxgen.constants import DEFAULT_SKIN_TONE
 from fxgen.face import _sdf as S
+from fxgen.spec.face import PROCEDURAL_GEOMETRY_VERSION, SHAPE_PARAMETERS, check_shape_parameters
 
 EYE_RADIUS = 12.0  # eyeball (sclera sphere) radius
 CORNEA_RADIUS = 7.8  # radius of curvature of the cornea
@@ -638,7 +640,8 @@ def _base_mesh(A, h=None, hf=None):
 
 # ----------------------------------------------------------------------------- public API
 
-GEOMETRY_VERSION = 2
+#: Bumped whenever the construction changes (the head cache and image ids include it).
+GEOMETRY_VERSION = PROCEDURAL_GEOMETRY_VERSION
 
 #: Largest skin edge (mm) inside the :data:`FINE_REGIONS`.
 FINE_EDGE_MM = 0.5
@@ -646,65 +649,6 @@ FINE_EDGE_MM = 0.5
 BASE_GRID_MM = 1.9
 #: Spacing (mm) of the base grid over the front of the face (graded in between).
 FACE_GRID_MM = 1.2
-
-
-@dataclass(frozen=True)
-class ShapeParameter:
-    """One continuous shape parameter of the procedural head.
-
-    ``unit`` is ``"mm"`` for lengths or ``"factor"`` for a dimensionless 0..1 amount.
-    """
-
-    name: str
-    low: float
-    default: float
-    high: float
-    unit: str
-    doc: str
-
-    def check(self, value) -> float:
-        from fxgen.errors import InputError
-
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise InputError(
-                f"shape parameter {self.name!r} must be a number in [{self.low:g}, {self.high:g}] "
-                f"{self.unit}, got {value!r}"
-            ) from None
-        if not np.isfinite(v) or v < self.low or v > self.high:
-            raise InputError(
-                f"shape parameter {self.name!r} = {value!r} is outside its valid range "
-                f"[{self.low:g}, {self.high:g}] {self.unit}"
-            )
-        return v
-
-
-def _P(name, low, default, high, unit, doc):
-    return name, ShapeParameter(name, low, default, high, unit, doc)
-
-
-#: The shape parameters, in the order a seed draws them.
-SHAPE_PARAMETERS: dict[str, ShapeParameter] = dict(
-    [
-        _P("face_width", 124.0, 136.0, 150.0, "mm", "bizygomatic (cheekbone) width of the face"),
-        _P("jaw_width", 94.0, 108.0, 124.0, "mm", "bigonial width of the jaw at its angles"),
-        _P("chin_length", 12.0, 20.0, 30.0, "mm", "drop of the chin below the lower lip "
-           "(larger = longer lower face; menton = stomion - 24 - chin_length)"),
-        _P("nose_length", 42.0, 50.0, 60.0, "mm", "vertical nasion-to-subnasale length; the tip "
-           "and nostrils sit lower on a longer nose"),
-        _P("nose_width", 28.0, 34.0, 42.0, "mm", "alar width (across the nostril wings)"),
-        _P("nose_projection", 13.0, 18.0, 24.0, "mm", "how far the nose tip stands in front of "
-           "the subnasale"),
-        _P("brow_height", -5.0, 0.0, 5.0, "mm", "vertical offset of the brow ridge and glabella"),
-        _P("cheek_fullness", 0.0, 0.5, 1.0, "factor", "soft-tissue fullness of the cheeks "
-           "(0 gaunt .. 1 full)"),
-        _P("lip_fullness", 0.0, 0.5, 1.0, "factor", "lip volume and forward projection "
-           "(0 thin .. 1 full)"),
-        _P("eye_spacing", 57.0, 63.0, 70.0, "mm", "interpupillary distance"),
-        _P("head_length", 182.0, 195.0, 208.0, "mm", "front-to-back length of the cranium"),
-    ]
-)
 
 
 @dataclass(frozen=True)
@@ -780,19 +724,15 @@ def _eye_centers_of(face):
 
 
 def _resolve(seed, shape):
+    """The shape parameter values (seeded draws, then ``shape``'s) and the drawn skin tone."""
     from fxgen.errors import InputError
 
-    unknown = [k for k in shape if k not in SHAPE_PARAMETERS]
-    if unknown:
-        raise InputError(
-            f"unknown shape parameter {unknown[0]!r}; valid names: "
-            + ", ".join(SHAPE_PARAMETERS)
-        )
+    given = check_shape_parameters(shape)
     vals = {}
     rng = None
     if seed is not None:
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise InputError(f"seed must be an integer or None, got {seed!r}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
+            raise InputError(f"seed must be an integer from 0 to 2**32 - 1 or None, got {seed!r}")
         rng = np.random.default_rng(int(seed))
     for name, sp in SHAPE_PARAMETERS.items():
         if rng is not None:
@@ -809,8 +749,7 @@ def _resolve(seed, shape):
     tone = None
     if rng is not None:
         tone = round(float(rng.uniform(0.05, 0.95)), 3)
-    for k, v in shape.items():
-        vals[k] = SHAPE_PARAMETERS[k].check(v)
+    vals.update(given)
     return vals, tone
 
 
@@ -947,7 +886,8 @@ def procedural_head(seed: int | None = None, *, skin_tone: float | None = None,
         ``None`` gives the default (average) head; an integer draws every shape parameter not
         given explicitly from a truncated normal around its default (``numpy`` ``default_rng``).
     skin_tone : float, optional
-        0 (very light) .. 1 (very dark); default 0.3, or drawn from the seed.
+        0 (very light) .. 1 (very dark); drawn from the seed, else
+        :data:`fxgen.constants.DEFAULT_SKIN_TONE`.
     cache : bool
         Read / write the on-disk cache (``$FXGEN_CACHE_DIR`` or ``~/.cache/fxgen``).
     **shape
@@ -966,7 +906,7 @@ def procedural_head(seed: int | None = None, *, skin_tone: float | None = None,
 
     vals, drawn_tone = _resolve(seed, shape)
     if skin_tone is None:
-        tone = drawn_tone if drawn_tone is not None else 0.3
+        tone = drawn_tone if drawn_tone is not None else DEFAULT_SKIN_TONE
     else:
         try:
             tone = float(skin_tone)

@@ -63,12 +63,13 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from fxgen.constants import SNAP_TOLERANCE_MM
 from fxgen.errors import FxgenError, InputError
 from fxgen.face.model import Face
 from fxgen.mls import moving_least_squares
 from fxgen.meshops import vertex_normals
 from fxgen.proximity import SkinPatch, crop_faces
-from fxgen.tears.spec import TearSpec
+from fxgen.spec.tear import ShedTear
 
 __all__ = [
     "PATH_STEP_MM",
@@ -76,7 +77,6 @@ __all__ = [
     "half_width",
     "subdivision_edge",
     "width_noise",
-    "SNAP_TOLERANCE_MM",
     "ShedResult",
     "TearPath",
     "shedding_tear",
@@ -88,8 +88,6 @@ log = logging.getLogger(__name__)
 
 #: Step of the traced path and spacing of a user path's samples, mm.
 PATH_STEP_MM: float = 0.5
-#: A user's path point farther than this from the skin is off the face, mm.
-SNAP_TOLERANCE_MM: float = 5.0
 #: A user path whose straight chord between two points strays this far from the skin leaves it.
 LEAVE_TOLERANCE_MM: float = 3.0
 #: Tracing stops where the skin faces this steeply down (an overhang: the water would drip off).
@@ -194,7 +192,7 @@ def _finish(points, normals) -> TearPath:
     return TearPath(pts, nrm, cum)
 
 
-def _trace_downhill(face: Face, spec: TearSpec) -> TearPath:
+def _trace_downhill(face: Face, spec: ShedTear) -> TearPath:
     sfx = spec.suffix
     start_name, target_name = f"eye_inner_corner_{sfx}", f"nasolabial_{sfx}"
     face.require_landmarks([start_name, target_name], feature=f"the {spec.label} tear's path")
@@ -250,7 +248,7 @@ def _trace_downhill(face: Face, spec: TearSpec) -> TearPath:
     return _finish(pts, nrms)
 
 
-def _user_path(face: Face, spec: TearSpec) -> TearPath:
+def _user_path(face: Face, spec: ShedTear) -> TearPath:
     names = [x for x in spec.path if isinstance(x, str)]
     face.require_landmarks(names, feature=f"the {spec.label} tear's path")
     way = np.array([_resolve_point(face, x, i) for i, x in enumerate(spec.path)])
@@ -289,7 +287,7 @@ def _user_path(face: Face, spec: TearSpec) -> TearPath:
     return _finish(pts, patch.normal_at(tri, bary))
 
 
-def tear_path(face: Face, spec: TearSpec) -> TearPath:
+def tear_path(face: Face, spec: ShedTear) -> TearPath:
     """The route of a shedding tear on ``face`` (see the module docstring, step 1).
 
     It is found once on ``face.rest_face`` (the skin before an expression moved it) and carried
@@ -602,7 +600,7 @@ _OCTAVE2_SCALE: float = 0.43
 _OCTAVE2_AMP: float = 0.5
 
 
-def width_noise(spec: TearSpec, sigma: np.ndarray) -> np.ndarray:
+def width_noise(spec: ShedTear, sigma: np.ndarray) -> np.ndarray:
     """The seeded smooth noise n(sigma) in [-1, 1] that modulates the half-width along the path.
 
     Two octaves of value noise over arc length: knots every ``width_wavelength_mm / 2`` (a bulge
@@ -616,7 +614,7 @@ def width_noise(spec: TearSpec, sigma: np.ndarray) -> np.ndarray:
     return n / (1.0 + _OCTAVE2_AMP)
 
 
-def half_width(spec: TearSpec, sigma: np.ndarray, h: float) -> np.ndarray:
+def half_width(spec: ShedTear, sigma: np.ndarray, h: float) -> np.ndarray:
     """Local half-width (mm) of a tear covering the path's first ``h`` mm, at arc length ``sigma``.
 
     ``w0 (1 + A n(sigma_c) fade(sigma_c))`` with ``w0 = width_mm / 2``, ``A = width_variation``,
@@ -634,7 +632,7 @@ def half_width(spec: TearSpec, sigma: np.ndarray, h: float) -> np.ndarray:
     return w0 * (1.0 + spec.width_variation * width_noise(spec, sc) * fade)
 
 
-def cross_profile(spec: TearSpec, u: np.ndarray) -> np.ndarray:
+def cross_profile(spec: ShedTear, u: np.ndarray) -> np.ndarray:
     """Film height (mm) at relative distance ``u = d / half_width`` from the centre line.
 
     ``h_edge + (thickness_mm - h_edge) (1 - u^2)^p`` (``u`` clipped to [0, 1]): ``thickness_mm``
@@ -645,7 +643,7 @@ def cross_profile(spec: TearSpec, u: np.ndarray) -> np.ndarray:
     return he + (spec.thickness_mm - he) * (1.0 - uu * uu) ** spec.profile_power
 
 
-def subdivision_edge(spec: TearSpec) -> float:
+def subdivision_edge(spec: ShedTear) -> float:
     """The base surface's target edge length: ``edge_mm`` or ``width_mm (1 - width_variation / 2) / 8``.
 
     At most an eighth of the mean width, and of the width half way to the narrowest pinch, so
@@ -689,7 +687,7 @@ def _check_closed(faces: np.ndarray) -> None:
         raise FxgenError("internal: the shedding tear's shell is not closed and manifold")
 
 
-def shed_wetness(face: Face, spec: TearSpec, path: TearPath, h: float) -> np.ndarray:
+def shed_wetness(face: Face, spec: ShedTear, path: TearPath, h: float) -> np.ndarray:
     """Per-skin-vertex wetness (n_skin,) float32 of a tear covering the path's first ``h`` mm.
 
     1 within the local half-width (:func:`half_width`) of the covered path (where the tear is, and has been: the film
@@ -709,14 +707,14 @@ def shed_wetness(face: Face, spec: TearSpec, path: TearPath, h: float) -> np.nda
     return out
 
 
-def shedding_tear(face: Face, spec: TearSpec, time: float) -> ShedResult:
+def shedding_tear(face: Face, spec: ShedTear, time: float) -> ShedResult:
     """One frame of a shedding tear on ``face`` at animation ``time`` (module docstring).
 
     Parameters
     ----------
     face : Face
         Its skin's current vertex positions are used (a deforming face carries the tear along).
-    spec : TearSpec
+    spec : ShedTear
         ``kind = "shed"``.
     time : float
         Animation time, seconds.
@@ -735,7 +733,7 @@ def shedding_tear(face: Face, spec: TearSpec, time: float) -> ShedResult:
     return _shedding_tear(face, spec, time)
 
 
-def _shedding_tear(face: Face, spec: TearSpec, time: float, *, smooth: bool = True) -> ShedResult:
+def _shedding_tear(face: Face, spec: ShedTear, time: float, *, smooth: bool = True) -> ShedResult:
     if spec.kind != "shed":
         raise InputError(f"kind: shedding_tear needs a 'shed' tear spec, got {spec.kind!r}")
     path = tear_path(face, spec)

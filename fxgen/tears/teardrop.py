@@ -21,7 +21,7 @@ import trimesh
 from fxgen.errors import InputError
 from fxgen.face.model import Face
 from fxgen.proximity import SkinPatch, crop_faces
-from fxgen.tears.spec import TearSpec
+from fxgen.spec.tear import DripTear
 
 __all__ = [
     "GRAVITY_MM_S2",
@@ -202,7 +202,7 @@ class DripState:
     exists: bool
 
 
-def _drop_world(spec: TearSpec, t: float, hang: np.ndarray, fall: float) -> np.ndarray:
+def _drop_world(spec: DripTear, t: float, hang: np.ndarray, fall: float) -> np.ndarray:
     d = spec.drop
     local = teardrop_vertices(t, alpha=d.alpha, beta=d.beta, lam=d.lam, resolution=d.resolution)
     return local @ DROP_TO_WORLD.T + hang - np.array([0.0, fall, 0.0])
@@ -229,7 +229,7 @@ def _push_clear(patch, pts, base, normal, push, clearance, anchor_name) -> float
     )
 
 
-def _hang_point(face: Face, spec: TearSpec) -> np.ndarray:
+def _hang_point(face: Face, spec: DripTear) -> np.ndarray:
     """The anchor snapped to the skin and pushed out along its normal until every shape the
     drop takes while attached clears the skin by ``clearance_mm``."""
     d, tm = spec.drop, spec.timing
@@ -255,7 +255,7 @@ def _hang_point(face: Face, spec: TearSpec) -> np.ndarray:
     return hang
 
 
-def drip_state(face: Face, spec: TearSpec, time: float) -> DripState:
+def drip_state(face: Face, spec: DripTear, time: float) -> DripState:
     """The drip's paper time, hang point and fall at animation ``time`` (see :func:`place_teardrop`)."""
     if spec.kind != "drip":
         raise InputError(f"kind: place_teardrop needs a 'drip' tear spec, got {spec.kind!r}")
@@ -285,7 +285,7 @@ def drip_state(face: Face, spec: TearSpec, time: float) -> DripState:
     return DripState(t, hang, fall, attached, exists)
 
 
-def place_teardrop(face: Face, spec: TearSpec, time: float) -> trimesh.Trimesh | None:
+def place_teardrop(face: Face, spec: DripTear, time: float) -> trimesh.Trimesh | None:
     """A dripping teardrop on ``face`` at animation ``time``, in world space.
 
     Placement and motion (decisions):
@@ -309,7 +309,7 @@ def place_teardrop(face: Face, spec: TearSpec, time: float) -> trimesh.Trimesh |
     Parameters
     ----------
     face : Face
-    spec : TearSpec
+    spec : DripTear
         ``kind = "drip"``.
     time : float
         Animation time, seconds.

@@ -1,4 +1,4 @@
-"""Writing images: linear EXR through OpenEXR, display PNG through colour-science's sRGB.
+"""Image files: linear EXR through OpenEXR, display PNG through colour-science's sRGB.
 
 Files are written whole or not at all: to a temporary name beside the target, then renamed.
 
@@ -55,6 +55,13 @@ def encode_srgb(linear: np.ndarray, *, exposure_ev: float = 0.0, bits: int = 8) 
     code += x >= thr[code]
     code -= x < thr[np.maximum(code - 1, 0)] * (code > 0)
     return code.astype(np.uint8 if bits == 8 else np.uint16)
+
+
+def display_codes(linear_rgba: np.ndarray, *, background, exposure_ev: float = 0.0,
+                  bits: int = 8) -> np.ndarray:
+    """The display image's sRGB code values (h, w, 3): linear RGB over ``background`` by the
+    alpha, times ``2**exposure_ev``, clipped and encoded (what the PNG holds)."""
+    return encode_srgb(composite(linear_rgba, background), exposure_ev=exposure_ev, bits=bits)
 
 
 def composite(linear_rgba: np.ndarray, background) -> np.ndarray:

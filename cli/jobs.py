@@ -1,0 +1,555 @@
+"""The jobs the command line runs, as functions a script can call too.
+
+Each job takes resolved values from the spec layer (:mod:`fxgen.spec`), makes geometry with one
+frame source (:class:`fxgen.frames.FrameSource`), renders it in memory (:mod:`render`) and hands
+the images to the one writer (:mod:`outputs`). This is the only code that imports all of them.
+
+Every job checks its output folder before anything is built or rendered, writes into a staging
+folder that is moved into place when the job has finished (so a failure or Ctrl-C leaves no
+half-written files), and turns Ctrl-C into :class:`fxgen.errors.Interrupted` saying how far it
+got.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import logging
+import resource
+import time as _time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fxgen.errors import Interrupted
+from fxgen.fileio import staged_dir
+from fxgen.frames import FrameSource, build_face
+from fxgen.spec import stable_hash
+from fxgen.spec.stimulus import slug
+from fxgen.spec.times import check_fps, parse_times
+from outputs import images as image_files
+from outputs import movie
+from outputs.results import check_output_folder, image_stem, write_image, write_json
+from outputs.study import StudyFolder
+from render.masks import difference_mask
+from render.metrics import luminance, pair_metrics
+from render.pair import Image, Renderer
+from render.variants import versions
+
+__all__ = [
+    "AnimationResult",
+    "preview",
+    "FrameStats",
+    "StimulusResult",
+    "animate",
+    "export_scene",
+    "render_stimulus",
+    "run_study",
+    "write_mesh_animation",
+]
+
+log = logging.getLogger(__name__)
+
+TONE_MAPPING = "linear x 2^{ev}, over the background by alpha, clip [0,1], sRGB (IEC 61966-2-1)"
+
+
+def rss_mb() -> float:
+    """This process's resident set size now, in MiB (Linux ``/proc/self/statm``)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            pages = int(fh.read().split()[1])
+        return pages * resource.getpagesize() / 2**20
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+class FaceCache:
+    """Faces built once per face spec in a run (a study's identities; a preview's views)."""
+
+    def __init__(self, given=None):
+        self.given = given
+        self._faces: dict[str, object] = {}
+
+    def get(self, stim):
+        if self.given is not None:
+            return self.given
+        key = stable_hash(stim.full["face"])
+        if key not in self._faces:
+            self._faces = {key: build_face(stim.face)}  # one identity at a time in memory
+        return self._faces[key]
+
+
+# -- images of stimuli ------------------------------------------------------------------------
+
+
+def _header(stim, renderer, image_id: str, time: float, with_tear: bool, nonfinite: int) -> dict:
+    settings = stim.settings
+    header = {
+        "fxgen_spec": json.dumps(stim.image_key(time, with_tear), sort_keys=True),
+        **versions(),
+        "variant": renderer.choice.variant,
+        "seed": str(settings.seed),
+        "spp": str(settings.spp),
+        "image_id": image_id,
+        "time": repr(float(time)),
+        "tear": "with" if with_tear else "without",
+        "tone_mapping": TONE_MAPPING.format(ev=repr(settings.exposure_ev)),
+        "nonfinite_pixels": str(nonfinite),
+    }
+    if with_tear:
+        header["pair_id"] = stim.pair_id(time)
+    return header
+
+
+def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool,
+           diff_mask=None) -> dict:
+    """Write one image into ``stage``; its manifest row."""
+    image_id = stim.image_id(time, with_tear)
+    label = stim.image_label(time, with_tear)
+    channels = {"depth.Z": img.depth, "normal.X": img.normal[..., 0],
+                "normal.Y": img.normal[..., 1], "normal.Z": img.normal[..., 2]}
+    if with_tear:
+        channels["tear_mask"] = img.tear_mask
+    if diff_mask is not None:
+        channels["diff_mask"] = diff_mask.astype(np.float32)
+    nonfinite = img.nonfinite
+    if nonfinite:
+        log.warning("%s: %d pixels were NaN/inf (written as 0)", label, nonfinite)
+    s = stim.settings
+    rgba = img.rgba
+    written = write_image(stage, image_stem(label, image_id), rgba, channels=channels,
+                          header=_header(stim, renderer, image_id, time, with_tear, nonfinite),
+                          exposure_ev=s.exposure_ev, background=s.background, bits=s.png_bits)
+    return {
+        "image_id": image_id, "label": label, "tear": "with" if with_tear else "without",
+        "time": float(time), "png": written.png, "exr": written.exr,
+        "png_sha256": written.png_sha256, "exr_sha256": written.exr_sha256,
+        "spp": s.spp, "seed": s.seed, "resolution": "x".join(str(v) for v in s.resolution),
+        "integrator": s.integrator, "variant": renderer.choice.variant,
+        "render_seconds": round(img.seconds, 3), "mean_luminance": float(luminance(rgba).mean()),
+        "nonfinite_pixels": nonfinite,
+        "_display": written.display,
+    }
+
+
+def _public(row: dict) -> dict:
+    return {k: v for k, v in row.items() if not k.startswith("_")}
+
+
+def _render_times(stim, renderer, source, stage: Path, *, pair: bool, written: dict,
+                  without_cache: dict, on_image=None) -> tuple[list[dict], list[dict]]:
+    """Render ``stim`` at each of its times into ``stage``: (new image rows, pair rows).
+
+    ``written`` maps image ids already written (this run or before) to their rows: they are not
+    written again. ``without_cache`` maps without-tear image ids to images rendered in this run,
+    so a pair whose without-tear image another pair has already is rendered half.
+    """
+    new_rows, pairs = [], []
+    for t in stim.times:
+        frame = source.at(t)
+        frame.check_tears()
+        with_id = stim.image_id(t, True)
+        img_w = renderer.render(frame, with_tear=True)
+        if not pair:
+            if with_id not in written:
+                written[with_id] = _write(stage, stim, renderer, img_w, t, True)
+                new_rows.append(written[with_id])
+            if on_image:
+                on_image()
+            continue
+        without_id = stim.image_id(t, False)
+        img_o = without_cache.get(without_id)
+        if img_o is None:
+            img_o = renderer.render(frame, with_tear=False)
+            without_cache[without_id] = img_o
+        diff = difference_mask(img_w.pixels, img_o.pixels)
+        for image_id, img, with_tear in ((with_id, img_w, True), (without_id, img_o, False)):
+            if image_id not in written or "_display" not in written[image_id]:
+                if image_id in written:  # on disk from an earlier run: only its display image
+                    row = {**written[image_id], "_display": image_files.display_codes(
+                        img.rgba, background=stim.settings.background,
+                        exposure_ev=stim.settings.exposure_ev, bits=stim.settings.png_bits)}
+                    written[image_id] = row
+                else:
+                    written[image_id] = _write(stage, stim, renderer, img, t, with_tear,
+                                               diff if with_tear else None)
+                    new_rows.append(written[image_id])
+        row_w, row_o = written[with_id], written[without_id]
+        metrics = pair_metrics(img_w.rgba, img_o.rgba, img_w.tear_mask, diff,
+                               row_w["_display"], row_o["_display"], bits=stim.settings.png_bits)
+        pairs.append({"pair_id": stim.pair_id(t), "stimulus_id": stim.id, "time": float(t),
+                      "with_image": with_id, "without_image": without_id, **metrics})
+        if on_image:
+            on_image()
+    return new_rows, pairs
+
+
+@dataclass(frozen=True)
+class StimulusResult:
+    """What :func:`render_stimulus` wrote: the manifest and its image and pair rows."""
+
+    stimulus_id: str
+    variant: str
+    manifest: Path
+    images: list
+    pairs: list
+
+
+def render_stimulus(stim, out_dir, *, pair: bool = True, face=None, variant: str | None = None,
+                    what: str = "output folder") -> StimulusResult:
+    """Render a resolved stimulus at each of its times into ``out_dir``.
+
+    Writes each distinct image once, as ``<label>_<image id>.exr`` / ``.png`` (the with-tear
+    image, and with ``pair`` the without-tear one), and ``<name>_<stimulus id>.json``: the full
+    spec, versions, every image and every pair (by its images' ids) with its metrics.
+    ``face`` is the face when the stimulus was resolved with a fingerprint of one.
+    """
+    out = check_output_folder(out_dir, what=what)
+    renderer = Renderer(stim, variant=variant, pairs=pair)
+    source = FrameSource.for_stimulus(stim, face)
+    done = 0
+    try:
+        with staged_dir(out) as stage:
+            written: dict = {}
+
+            def count():
+                nonlocal done
+                done += 1
+
+            rows, pairs = _render_times(stim, renderer, source, stage, pair=pair, written=written,
+                                        without_cache={}, on_image=count)
+            manifest = {
+                "stimulus_id": stim.id, "name": stim.name, "source": stim.source,
+                "variant": renderer.choice.variant, "variant_reason": renderer.choice.reason,
+                **versions(), "spec": stim.full,
+                "images": [_public(r) for r in rows], "pairs": pairs,
+            }
+            name = f"{slug(stim.name)}_{stim.id}.json"
+            write_json(stage / name, manifest)
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted: {done} of {len(stim.times)} times complete; nothing "
+                          "was written, run again to render them") from None
+    return StimulusResult(stim.id, renderer.choice.variant, out / name,
+                          [_public(r) for r in rows], pairs)
+
+
+# -- studies -------------------------------------------------------------------------------------
+
+
+def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
+              replace: bool = False, variant: str | None = None, what: str = "study folder") -> dict:
+    """Render a study into ``out_dir`` (default ``results/<name>``); ``run.json``'s data.
+
+    Every stimulus is validated before any is rendered; the folder is checked and claimed;
+    each finished stimulus is recorded at once, so a second run (after a kill, a crash or
+    Ctrl-C) renders only what is missing or no longer matches its checksums.
+    ``overrides`` are merged into every stimulus (``{"render": {"spp": 16}}``); ``face`` (for
+    tests and scripts) replaces every stimulus's face.
+    """
+    from fxgen.spec.study import resolve_study
+
+    study, stimuli = resolve_study(path, overrides=overrides,
+                                   face_fingerprint=face.fingerprint() if face is not None else None)
+    out = Path(out_dir) if out_dir is not None else Path("results") / study.name
+    folder = StudyFolder(out, study.name, replace=replace, what=what)
+    renderers = {}
+    for item in stimuli:  # the variant is chosen (and checked) before anything renders
+        renderers[item.index] = Renderer(item.stimulus, variant=variant)
+    folder.claim()
+    done = folder.completed()
+    faces = FaceCache(face)
+    images: dict[str, dict] = {}
+    pairs: list[dict] = []
+    counts = {"rendered": 0, "reused": 0}
+    start = _time.perf_counter()
+    without_cache: dict = {}
+    last_face = None
+    try:
+        for item in stimuli:
+            stim, levels = item.stimulus, item.levels
+            labels = {k: levels[k] for k in ("face_label", "expressions", "tears")}
+            record = done.get(stim.id)
+            if record is not None and folder.still_valid(record):
+                log.info("stimulus %s: files match the record, not rendered again", stim.id)
+                for row in record["images"]:
+                    images.setdefault(row["image_id"], row)
+                pairs += [{**p, **labels} for p in record["pairs"]]
+                counts["reused"] += 1
+                continue
+            t0 = _time.perf_counter()
+            face_key = stable_hash(stim.full["face"])
+            if face_key != last_face:  # without-tear images are shared within one identity
+                without_cache, last_face = {}, face_key
+            source = FrameSource.for_stimulus(stim, faces.get(stim))
+            with staged_dir(folder.stimuli) as stage:
+                rows, stim_pairs = _render_times(stim, renderers[item.index], source, stage,
+                                                 pair=True, written=images,
+                                                 without_cache=without_cache)
+            stim_images = sorted({p[k] for p in stim_pairs for k in ("with_image", "without_image")})
+            for row in rows:
+                _levels(row, stim, levels)
+            folder.record({"stimulus_id": stim.id, "levels": levels,
+                           "images": [_public(images[i]) for i in stim_images], "pairs": stim_pairs})
+            pairs += [{**p, **labels} for p in stim_pairs]
+            counts["rendered"] += 1
+            log.info("stimulus %s rendered in %.1f s", stim.id, _time.perf_counter() - t0)
+    except KeyboardInterrupt:
+        n = counts["rendered"] + counts["reused"]
+        raise Interrupted(f"interrupted: {n} of {len(stimuli)} stimuli complete; run again to "
+                          "finish") from None
+    for p in pairs:
+        if p["tear_pixels"] == 0:
+            log.warning("pair %s (%s; %s; %s; t = %g s): no tear is seen, the two images differ only "
+                        "by the tear's shadow and light, if at all (not formed yet, or fallen away?)",
+                        p["pair_id"], p["face_label"], p["expressions"], p["tears"], p["time"])
+    image_rows = [_public(r) for r in images.values()]
+    run = {"variant": renderers[stimuli[0].index].choice.variant if stimuli else None,
+           **versions(), **counts, "seconds": round(_time.perf_counter() - start, 2)}
+    folder.write_summary(description=study.description, spec=study.model_dump(mode="json"),
+                         images=image_rows, pairs=pairs, run=run)
+    return {"study": study.name, "out": str(out), "images": len(image_rows), "pairs": len(pairs),
+            "stimuli": len(stimuli), **counts, "seconds": run["seconds"]}
+
+
+def _levels(row: dict, stim, levels: dict) -> None:
+    """Add a new image row's factor levels: those that reach the image."""
+    row.update(face=levels["face"], face_label=levels["face_label"],
+               **stim.image_levels(row["time"], row["tear"] == "with"))
+
+
+# -- animations ---------------------------------------------------------------------------------
+
+
+@dataclass
+class FrameStats:
+    """Seconds one frame spent in each stage, and the process's memory after it.
+
+    ``geometry_s``: building the frame's face and tears (fxgen); ``check_s``: the tear-in-skin
+    check; ``upload_s``: copying arrays into Mitsuba's buffers (or building the scene dict);
+    ``update_s``: Mitsuba bringing the scene up to date (``params.update()``'s BVH rebuild, or
+    ``mi.load_dict``); ``render_s``: ``mi.render`` and reading the image back; ``write_s``:
+    encoding the frame and handing it to the movie and the PNG writer (which compresses and
+    writes on a second thread, alongside the next frame).
+    """
+
+    time: float
+    geometry_s: float
+    check_s: float
+    upload_s: float
+    update_s: float
+    render_s: float
+    write_s: float
+    rebuilt: bool
+    rss_mb: float
+
+    @property
+    def total_s(self) -> float:
+        return (self.geometry_s + self.check_s + self.upload_s + self.update_s + self.render_s
+                + self.write_s)
+
+    @property
+    def mitsuba_s(self) -> float:
+        """Time inside Mitsuba: the scene update and the render."""
+        return self.update_s + self.render_s
+
+    @property
+    def harness_s(self) -> float:
+        """Everything that is not Mitsuba's own work."""
+        return self.total_s - self.mitsuba_s
+
+
+@dataclass
+class AnimationResult:
+    out_dir: Path
+    frames: list = field(default_factory=list)
+    stats: list = field(default_factory=list)
+    movie: Path | None = None
+    gif: Path | None = None
+    rebuilds: int = 0
+
+
+def frame_times(stim, frames: int | None = None, fps: float = 25.0) -> tuple[float, ...]:
+    """The spec's times, or ``frames`` times at ``fps`` from its first time."""
+    if frames is None:
+        return stim.times
+    fps = check_fps(fps)
+    t0 = stim.times[0]
+    return parse_times([t0 + i / fps for i in range(int(frames))])
+
+
+def animate(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25.0,
+            write_frames: bool = True, movie_files: bool = True, source=None, face=None,
+            variant: str | None = None, what: str = "output folder") -> AnimationResult:
+    """Render ``stim`` at ``times`` (default its own) into ``out_dir``, updating one scene.
+
+    Writes ``frames/frame_NNNN.png`` (display sRGB), ``animation.gif`` (and ``animation.mp4``
+    where imageio-ffmpeg is installed) and ``animation.json`` with per-frame timings and RSS,
+    all together when the last frame is done. ``source`` may be any object with
+    ``at(time) -> Frame`` (default: the stimulus's frame source). A user's tear meshes are
+    checked against the skin every frame (the skin moves under them), fxgen's own tears on the
+    first (they are outside the skin by construction).
+    """
+    from render.animate import AnimationScene
+
+    out = check_output_folder(out_dir, what=what)
+    fps = check_fps(fps)
+    times = parse_times(stim.times if times is None else times)
+    renderer = Renderer(stim, variant=variant, pairs=False)
+    source = source or FrameSource.for_stimulus(stim, face)
+    live = AnimationScene(renderer, mode)
+    res = AnimationResult(out)
+    settings = stim.settings
+    try:
+        with staged_dir(out) as stage, ExitStack() as stack:
+            # Memory stays flat however many frames: the MP4 is streamed as frames arrive and
+            # the GIF is made afterwards from the frames on disk (kept in memory only without
+            # write_frames).
+            kept: list = []
+            appends = []
+            if movie_files:
+                if not write_frames:
+                    appends.append(kept.append)
+                if movie.has_ffmpeg():
+                    appends.append(stack.enter_context(movie.mp4_writer(stage / "animation.mp4", fps)))
+                else:
+                    log.warning("imageio-ffmpeg is not installed: no animation.mp4 (pip install "
+                                "imageio-ffmpeg)")
+            # Each frame's meshes (trimesh objects refer to themselves through their caches)
+            # are reference cycles that only a full collection frees, and full collections are
+            # rare in a process this size: memory would creep up by a few MiB every 100 frames.
+            # So the objects alive before the loop are frozen out of the collector and each
+            # frame ends with a collection, which then costs well under a millisecond.
+            gc.collect()
+            gc.freeze()
+            stack.callback(gc.unfreeze)
+            writer = stack.enter_context(ThreadPoolExecutor(max_workers=1,
+                                                            thread_name_prefix="fxgen-png"))
+            pending = None
+            # Only the PNG's compression and writing run on the second thread, while the next
+            # frame is built (one write in flight; its errors re-raised here). Moving the tear
+            # check and the encoding there too was measured slower on 2 cores: they compete
+            # with the render.
+            for i, t in enumerate(times):
+                s0 = _time.perf_counter()
+                frame = source.at(t)
+                s1 = _time.perf_counter()
+                frame.check_tears(generated=i == 0)
+                s2 = _time.perf_counter()
+                res.rebuilds += int(live.update(frame))
+                pixels, render_s = live.render()
+                s4 = _time.perf_counter()
+                if appends or write_frames:
+                    codes = image_files.display_codes(
+                        np.nan_to_num(pixels, nan=0.0, posinf=0.0, neginf=0.0),
+                        background=settings.background, exposure_ev=settings.exposure_ev,
+                        bits=settings.png_bits)
+                    for append in appends:
+                        append(movie.to_8bit(codes))
+                    if write_frames:
+                        name = f"frames/frame_{i:04d}.png"
+                        (stage / "frames").mkdir(exist_ok=True)
+                        if pending is not None:
+                            pending.result()
+                        pending = writer.submit(image_files.write_encoded_png, stage / name, codes,
+                                                compress_level=1)
+                        res.frames.append(out / name)
+                del frame
+                gc.collect()  # this frame's garbage
+                if live.rebuilt and mode == "inplace":
+                    gc.freeze()  # the scene just loaded lives on: out of every later collection
+                res.stats.append(FrameStats(t, s1 - s0, s2 - s1, live.upload_s, live.update_s,
+                                            render_s, _time.perf_counter() - s4, live.rebuilt,
+                                            rss_mb()))
+            if pending is not None:
+                pending.result()
+            writer.shutdown()
+            if movie_files and res.stats:
+                if movie.has_ffmpeg():
+                    res.movie = out / "animation.mp4"
+                frames = (movie.to_8bit(image_files.read_png(stage / p.relative_to(out)))
+                          for p in res.frames) if write_frames else kept
+                movie.write_gif(frames, stage / "animation.gif", fps)
+                res.gif = out / "animation.gif"
+            write_json(stage / "animation.json", {
+                "stimulus_id": stim.id, "variant": renderer.choice.variant, "mode": mode,
+                "fps": fps, "rebuilds": res.rebuilds, "spec": stim.full,
+                "frames": [{**asdict(s), "total_s": s.total_s, "mitsuba_s": s.mitsuba_s,
+                            "harness_s": s.harness_s} for s in res.stats]})
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted: {len(res.stats)} of {len(times)} frames rendered; nothing "
+                          "was written, run again to render them") from None
+    return res
+
+
+# -- previews -----------------------------------------------------------------------------------
+
+
+def preview(stimuli, out_dir, *, variant: str | None = None, what: str = "--out") -> list[dict]:
+    """``fxgen preview``: each resolved stimulus (one per camera view, named after it) rendered
+    with its tears to ``<view>.exr`` and ``<view>.png`` in ``out_dir``; the face is built once."""
+    out = check_output_folder(out_dir, what=what)
+    faces = FaceCache()
+    views = []
+    with staged_dir(out) as stage:
+        for stim in stimuli:
+            renderer = Renderer(stim, variant=variant, pairs=False)
+            source = FrameSource.for_stimulus(stim, faces.get(stim))
+            t = stim.times[0]
+            frame = source.at(t)
+            frame.check_tears()
+            img = renderer.render(frame, with_tear=True)
+            s = stim.settings
+            written = write_image(
+                stage, stim.name, img.rgba,
+                channels={"tear_mask": img.tear_mask, "depth.Z": img.depth,
+                          "normal.X": img.normal[..., 0], "normal.Y": img.normal[..., 1],
+                          "normal.Z": img.normal[..., 2]},
+                header=_header(stim, renderer, stim.image_id(t, True), t, True, img.nonfinite),
+                exposure_ev=s.exposure_ev, background=s.background, bits=s.png_bits)
+            views.append({"view": stim.name, "exr": out / written.exr, "png": out / written.png,
+                          "seconds": img.seconds, "variant": renderer.choice.variant,
+                          "variant_reason": renderer.choice.reason})
+    return views
+
+
+# -- scene export -----------------------------------------------------------------------------
+
+
+def export_scene(stim, out_dir, *, time: float | None = None, with_tear: bool = True, face=None,
+                 variant: str | None = None, what: str = "output folder") -> Path:
+    """Write one image of a stimulus (its first time unless ``time``) as Mitsuba XML + PLY
+    meshes in ``out_dir``; the path of ``scene.xml``."""
+    import shutil
+
+    from render.export import stimulus_scene_files
+
+    out = check_output_folder(out_dir, what=what)
+    renderer = Renderer(stim, variant=variant, pairs=False)
+    t = stim.times[0] if time is None else float(time)
+    frame = FrameSource.for_stimulus(stim, face).at(t)
+    frame.check_tears()
+    files, copies = stimulus_scene_files(renderer, frame, with_tear=with_tear)
+    with staged_dir(out) as stage:
+        for rel, data in files.items():
+            (stage / rel).parent.mkdir(parents=True, exist_ok=True)
+            (stage / rel).write_bytes(data)
+        for rel, src in copies.items():
+            (stage / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, stage / rel)
+    return out / "scene.xml"
+
+
+# -- meshes -------------------------------------------------------------------------------------
+
+
+def write_mesh_animation(face, layers, tears, times, out_dir, *, ply: bool = True, glb: bool = True,
+                         info: dict | None = None, what: str = "output folder"):
+    """``fxgen mesh``: the animated face as PLY frames, ``animation.glb`` and ``manifest.json``."""
+    from fxgen.animation import write_animation
+
+    out = check_output_folder(out_dir, what=what)
+    return write_animation(FrameSource(face, layers, tears), times, out, ply=ply, glb=glb, info=info)
+

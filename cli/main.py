@@ -1,0 +1,546 @@
+"""The ``fxgen`` command line: parse, call a job (:mod:`cli.jobs`), print; exit codes.
+
+Exit codes: 0 done, 1 an error of fxgen's own, 2 bad input (a file, a key, a value, a place that
+cannot be written), 130 interrupted (Ctrl-C). Errors are one line on stderr; nothing
+half-written is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import re
+import sys
+import time
+from pathlib import Path
+
+from fxgen import __version__
+from fxgen.errors import FxgenError, InputError, Interrupted
+
+EXIT_ERROR = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def console(stderr: bool = False):
+    """The console every command prints to (messages stay on one line)."""
+    from rich.console import Console
+
+    return Console(stderr=stderr, highlight=False, soft_wrap=True)
+
+
+# -- argument types ------------------------------------------------------------------------------
+
+
+def _parse_param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: expected a number, got {value!r}") from None
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    parts = text.lower().replace("x", " ").split()
+    try:
+        vals = [int(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N or WxH, got {text!r}") from None
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2 or min(vals) <= 0:
+        raise argparse.ArgumentTypeError(f"expected positive N or WxH, got {text!r}")
+    return vals[0], vals[1]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _blame(err: InputError, options: dict[str, str]) -> InputError:
+    """``err`` with the spec keys the command line set named by their options too."""
+    text = str(err)
+    for key, option in options.items():
+        text = re.sub(rf"key '{re.escape(key)}(\.\d+)?'", f"{option} (key '{key}')", text)
+    return InputError(text)
+
+
+# -- the face a command's options name ----------------------------------------------------------
+
+_FACE_OPTIONS = {"face.seed": "--seed", "face.params": "--param", "face.skin_tone": "--skin-tone",
+                 "face.mesh": "--face", "face.landmarks": "--landmarks"}
+
+
+def _add_face_source(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("face (the procedural head by default)")
+    g.add_argument("--seed", type=int, default=None, help="random identity of the procedural head")
+    g.add_argument(
+        "--param", type=_parse_param, action="append", default=[], metavar="NAME=VALUE",
+        help="a shape parameter of the procedural head (repeatable; see `fxgen face --list-params`)",
+    )
+    g.add_argument("--skin-tone", type=float, default=None, help="0 (very light) to 1 (very dark)")
+    g.add_argument("--face", type=Path, default=None, help="a mesh of your own (OBJ, PLY, GLB, STL)")
+    g.add_argument("--landmarks", type=Path, default=None, help="landmarks file for --face (JSON)")
+
+
+def _face_table(args) -> dict:
+    """The ``[face]`` table a command's face options give."""
+    if args.face is not None and (args.seed is not None or args.param):
+        raise InputError("--face cannot be combined with --seed or --param")
+    if args.landmarks is not None and args.face is None:
+        raise InputError("--landmarks needs --face")
+    table: dict = {}
+    if args.face is not None:
+        table["mesh"] = str(args.face)
+        if args.landmarks is not None:
+            table["landmarks"] = str(args.landmarks)
+    if args.seed is not None:
+        table["seed"] = args.seed
+    if args.param:
+        table["params"] = dict(args.param)
+    if args.skin_tone is not None:
+        table["skin_tone"] = args.skin_tone
+    return table
+
+
+def _tear_entries(args) -> list:
+    """``--tear shed|drip`` on ``--side`` (a preset if there is one), or presets / files."""
+    from fxgen.spec.tear import TEAR_KINDS, default_tear
+
+    out = []
+    for t in args.tear:
+        out.append(default_tear(t, args.side).model_dump(mode="json") if t in TEAR_KINDS else t)
+    return out
+
+
+# -- commands -----------------------------------------------------------------------------------
+
+
+def cmd_info(args) -> int:
+    import platform
+
+    import drjit as dr
+    import mitsuba as mi
+    from rich.table import Table
+
+    from render import variants
+
+    table = Table(title="fxgen", show_header=False)
+    table.add_row("fxgen", __version__)
+    table.add_row("python", platform.python_version())
+    table.add_row("mitsuba", mi.__version__)
+    table.add_row("drjit", dr.__version__)
+    table.add_row("variants compiled", ", ".join(mi.variants()))
+    info = variants.llvm_info()
+    llvm = ".".join(map(str, info.version)) if info.version else "none"
+    table.add_row("LLVM", f"{llvm} ({info.library or 'no library found'})")
+    table.add_row("CUDA GPU", "yes" if variants.cuda_available() else "no")
+    choice = variants.choose_variant("auto")
+    table.add_row("auto variant", choice.variant)
+    table.add_row("because", choice.reason)
+    console().print(table)
+    return 0
+
+
+def cmd_face(args) -> int:
+    from fxgen.frames import build_face
+    from fxgen.meshio import MESH_FORMATS, write_face
+    from fxgen.spec import FaceSpec
+    from fxgen.spec._base import validate
+    from outputs.results import check_output_folder
+
+    if args.list_params:
+        from rich.table import Table
+
+        from fxgen.spec import SHAPE_PARAMETERS
+
+        table = Table("parameter", "low", "default", "high", "meaning")
+        for p in SHAPE_PARAMETERS.values():
+            table.add_row(p.name, f"{p.low:g}", f"{p.default:g}", f"{p.high:g}", p.doc)
+        console().print(table)
+        return 0
+    if args.out is None:
+        raise InputError("--out FILE is required (.ply, .obj or .glb)")
+    out = Path(args.out)
+    if out.suffix.lower() not in MESH_FORMATS:
+        raise InputError(f"--out {out}: unsupported mesh format {out.suffix or '(none)'!r}; "
+                         f"valid: {', '.join(MESH_FORMATS)}")
+    if out.is_dir():
+        raise InputError(f"--out {out}: is a folder (expected a mesh file name)")
+    check_output_folder(out.parent, what="--out")
+    start = time.perf_counter()
+    try:
+        spec = validate(FaceSpec, _face_table(args), "face options", "face")
+    except InputError as err:
+        raise _blame(err, _FACE_OPTIONS) from None
+    face = build_face(_resolved_face(spec))
+    written = write_face(face, out)
+    console().print(
+        f"wrote {', '.join(map(str, written))}: {len(face.skin.vertices)} skin vertices, "
+        f"{len(face.skin.faces)} triangles, {len(face.parts)} parts ({time.perf_counter() - start:.1f} s)"
+    )
+    return 0
+
+
+def _resolved_face(spec):
+    """A face spec with its files checked (paths from the working folder)."""
+    from fxgen.spec.face import resolve_face
+
+    try:
+        return resolve_face(spec, Path.cwd(), "face options")[0]
+    except InputError as err:
+        raise _blame(err, _FACE_OPTIONS) from None
+
+
+def _stimulus_overrides(args) -> tuple[dict, dict]:
+    """The spec keys a command's options set, and which option set which key."""
+    render, options = {}, {}
+    if getattr(args, "spp", None) is not None:
+        render["spp"], options["render.spp"] = args.spp, f"--spp {args.spp}"
+    if getattr(args, "resolution", None) is not None:
+        render["resolution"] = list(args.resolution)
+        options["render.resolution"] = f"--resolution {args.resolution[0]}x{args.resolution[1]}"
+    if getattr(args, "variant", None) is not None:
+        render["variant"], options["render.variant"] = args.variant, f"--variant {args.variant}"
+    out = {"render": render} if render else {}
+    if getattr(args, "times", None):
+        out["times"], options["times"] = list(args.times), "--times"
+    return out, options
+
+
+def _load(args):
+    from fxgen.spec import load_stimulus
+
+    overrides, options = _stimulus_overrides(args)
+    try:
+        return load_stimulus(args.spec, overrides=overrides)
+    except InputError as err:
+        raise _blame(err, options) from None
+
+
+def cmd_preview(args) -> int:
+    from fxgen.spec import StimulusSpec, resolve
+    from fxgen.spec._base import validate
+    from outputs.results import check_output_folder
+
+    from cli import jobs
+
+    check_output_folder(args.out, what="--out")
+    if args.time is not None and not args.time == args.time:  # NaN
+        raise InputError(f"--time {args.time}: expected a finite number of seconds")
+    table = {
+        "face": _face_table(args), "expressions": list(args.expression),
+        "tears": _tear_entries(args), "times": [args.time],
+        "lights": {"preset": args.lights},
+        "render": {"preset": args.settings},
+    }
+    overrides, options = _stimulus_overrides(args)
+    table["render"].update(overrides.get("render", {}))
+    options.update({k: v for k, v in _FACE_OPTIONS.items()}, times="--time",
+                   expressions="--expression", tears="--tear")
+    stimuli = []
+    try:
+        for view in args.views:
+            spec = validate(StimulusSpec, {**table, "camera": {"preset": view}}, "preview options")
+            stimuli.append(resolve(spec, source="preview options", name=view))
+    except InputError as err:
+        raise _blame(err, {**options, "camera.preset": "--views"}) from None
+    views = jobs.preview(stimuli, args.out)
+    con = console()
+    con.print(f"variant {views[0]['variant']} ({views[0]['variant_reason']})")
+    for v in views:
+        con.print(f"{v['view']}: {v['png']} and {v['exr']} ({v['seconds']:.1f} s)")
+    return 0
+
+
+def cmd_mesh(args) -> int:
+    from pydantic import ValidationError
+
+    from fxgen.frames import build_face
+    from fxgen.spec import FaceSpec
+    from fxgen.spec._base import describe_validation_error, validate
+    from fxgen.spec.expression import combine_layers, load_expression
+    from fxgen.spec.tear import tear_from_dict
+    from fxgen.spec.times import parse_times
+    from outputs.results import check_output_folder
+
+    from cli import jobs
+
+    if not args.expression and not args.tear:
+        raise InputError("fxgen mesh needs at least one --expression or --tear")
+    check_output_folder(args.out, what="--out")
+    start = time.perf_counter()
+    times = parse_times(args.times)
+    tears = []
+    for entry in _tear_entries(args):
+        if isinstance(entry, str):
+            from fxgen.spec.tear import load_tear
+
+            tears.append(load_tear(entry))
+        else:
+            tears.append(tear_from_dict(entry, where="--tear"))
+    exprs = [load_expression(e) for e in args.expression]
+    layers = list(combine_layers(exprs))
+    changes = {}
+    if args.valid_fraction is not None:
+        changes["valid_fraction"] = args.valid_fraction
+    if changes or args.seed_layers is not None:
+        try:
+            layers = [la.with_options(**changes, **({} if args.seed_layers is None
+                                                    else {"seed": args.seed_layers + i}))
+                      for i, la in enumerate(layers)]
+        except ValidationError as err:
+            raise InputError(f"--valid-fraction / --seed-layers: "
+                             f"{describe_validation_error(err)}") from None
+    try:
+        spec = validate(FaceSpec, _face_table(args), "face options", "face")
+    except InputError as err:
+        raise _blame(err, _FACE_OPTIONS) from None
+    face = build_face(_resolved_face(spec))
+    files = jobs.write_mesh_animation(
+        face, layers, tears, times, args.out, ply=not args.no_frames, glb=not args.no_glb,
+        info={"expressions": [{"name": e.name, "source": e.source} for e in exprs]}, what="--out")
+    moved = files.manifest.parent
+    console().print(
+        f"{len(times)} frames of {', '.join([e.name for e in exprs] + list(args.tear))} "
+        f"({len(layers)} layers) -> {moved} ({time.perf_counter() - start:.1f} s)"
+    )
+    return 0
+
+
+def cmd_render(args) -> int:
+    from rich.table import Table
+
+    from cli import jobs
+
+    from outputs.results import check_output_folder
+
+    check_output_folder(args.out, what="--out")
+    stim = _load(args)
+    result = jobs.render_stimulus(stim, args.out, pair=args.pair, what="--out")
+    by_id = {r["image_id"]: r for r in result.images}
+    table = Table(title=f"stimulus {result.stimulus_id} ({result.variant})")
+    for col in ("time", "with tear", "without tear", "tear px", "differing px"):
+        table.add_column(col)
+    if args.pair:
+        for p in result.pairs:
+            table.add_row(f"{p['time']:g}", by_id[p["with_image"]]["png"],
+                          by_id[p["without_image"]]["png"], f"{p['tear_pixels']:.1f}",
+                          str(p["differing_pixels"]))
+    else:
+        for r in result.images:
+            table.add_row(f"{r['time']:g}", r["png"], "-", "-", "-")
+    con = console()
+    con.print(table)
+    con.print(f"manifest: {result.manifest}")
+    return 0
+
+
+def cmd_animate(args) -> int:
+    from fxgen.spec.times import check_fps
+
+    from cli import jobs
+    from outputs.results import check_output_folder
+
+    check_output_folder(args.out, what="--out")
+    fps = check_fps(args.fps)
+    stim = _load(args)
+    res = jobs.animate(stim, args.out, times=jobs.frame_times(stim, args.frames, fps), mode=args.mode,
+                       fps=fps, what="--out")
+    n = len(res.stats)
+
+    def mean(attr):
+        return sum(getattr(s, attr) for s in res.stats) / n
+
+    console().print(
+        f"{n} frames in {args.out} ({res.gif.name if res.gif else 'no GIF'}"
+        f"{', ' + res.movie.name if res.movie else ''}); {mean('total_s'):.3f} s a frame: "
+        f"geometry {mean('geometry_s'):.3f}, Mitsuba {mean('mitsuba_s'):.3f} "
+        f"(render {mean('render_s'):.3f}), the rest {mean('harness_s') - mean('geometry_s'):.3f}; "
+        f"{res.rebuilds} scene load(s)"
+    )
+    return 0
+
+
+def cmd_export_scene(args) -> int:
+    from cli import jobs
+    from outputs.results import check_output_folder
+
+    check_output_folder(args.out, what="--out")
+    if args.time is not None and not args.time == args.time:
+        raise InputError(f"--time {args.time}: expected a finite number of seconds")
+    stim = _load(args)
+    xml = jobs.export_scene(stim, args.out, time=args.time, with_tear=not args.without_tear,
+                            what="--out")
+    variant = stim.settings.variant if stim.settings.variant != "auto" else "llvm_ad_rgb"
+    console().print(f"wrote {xml}; render it with: mitsuba -m {variant} -o image.exr {xml}")
+    return 0
+
+
+def cmd_study(args) -> int:
+    from cli import jobs
+
+    overrides, options = _stimulus_overrides(args)
+    try:
+        info = jobs.run_study(args.spec, args.out, overrides=overrides or None,
+                              replace=args.replace, what="--out" if args.out else "study folder")
+    except InputError as err:
+        raise _blame(err, options) from None
+    console().print(
+        f"study {info['study']}: {info['images']} images in {info['pairs']} pairs in {info['out']} "
+        f"({info['rendered']} of {info['stimuli']} stimuli rendered, {info['reused']} reused, "
+        f"{info['seconds']:.1f} s); open {Path(info['out']) / 'index.html'}"
+    )
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from cli import bench
+
+    return bench.run(args)
+
+
+# -- the parser ---------------------------------------------------------------------------------
+
+
+def _stimulus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", type=Path, help="stimulus spec (TOML, see scenes/stimuli/)")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--times", type=float, nargs="+", default=None, help="times (s), replacing the spec's")
+    p.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel")
+    p.add_argument("--resolution", type=_resolution, default=None, help="N or WxH pixels")
+    p.add_argument("--variant", default=None, help="Mitsuba variant or auto")
+
+
+def _add_expression_and_tear(p, *, what: str) -> None:
+    p.add_argument(
+        "--expression", action="append", default=[], metavar="NAME",
+        help="expression preset (scenes/expressions) or TOML file; repeatable, layers combine",
+    )
+    p.add_argument(
+        "--tear", action="append", default=[], metavar="KIND_OR_PRESET",
+        help=f"a tear {what}: 'shed' or 'drip' (on --side), a preset (scenes/tears) or a TOML file",
+    )
+    p.add_argument("--side", choices=("left", "right"), default="left", help="side for --tear")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    version = f"fxgen {__version__}"
+    parser = argparse.ArgumentParser(
+        prog="fxgen",
+        description="Physically based faces with expression wrinkles and tears (Lin & Cheng).",
+    )
+    parser.add_argument("--version", action="version", version=version)
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    def add(name, func, help_text):
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--version", action="version", version=version)
+        p.set_defaults(func=func)
+        return p
+
+    add("info", cmd_info, "versions, Mitsuba variants, the LLVM found, and the variant `auto` takes")
+
+    p = add("face", cmd_face, "write a head to a mesh file (.ply, .obj, .glb) with its landmarks")
+    _add_face_source(p)
+    p.add_argument("--out", type=Path, help="output mesh file")
+    p.add_argument("--list-params", action="store_true", help="list the shape parameters and exit")
+
+    p = add("preview", cmd_preview, "render a head frontal and three-quarter to EXR and PNG")
+    _add_face_source(p)
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--views", nargs="+", default=["frontal", "three_quarter"], help="camera presets")
+    p.add_argument("--lights", default="studio", help="light rig preset (scenes/lights)")
+    p.add_argument("--settings", default="preview", help="render settings preset (scenes/render)")
+    p.add_argument("--resolution", type=_resolution, default=None, help="N or WxH pixels")
+    p.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel")
+    p.add_argument("--variant", default=None, help="Mitsuba variant or auto")
+    p.add_argument("--time", type=float, default=1.0, help="animation time in seconds (default 1)")
+    _add_expression_and_tear(p, what="on the face at --time")
+
+    p = add("mesh", cmd_mesh, "write an animated face: PLY frames, animation.glb and manifest.json")
+    _add_face_source(p)
+    g = p.add_argument_group("expression and animation")
+    _add_expression_and_tear(g, what="built on every frame")
+    g.add_argument("--times", default="0:2:0.04",
+                   help="animation times in s: start:stop:step, a number or a comma list "
+                        "(default 0:2:0.04)")
+    g.add_argument("--out", type=Path, required=True, help="output folder")
+    g.add_argument("--valid-fraction", type=float, default=None,
+                   help="override every layer's valid_fraction, in (0, 1]")
+    g.add_argument("--seed-layers", type=int, default=None,
+                   help="override every layer's valid-vertex seed (layer i gets seed + i)")
+    g.add_argument("--no-frames", action="store_true", help="write no PLY frames")
+    g.add_argument("--no-glb", action="store_true", help="write no animation.glb")
+
+    p = add("render", cmd_render, "render a stimulus spec to EXR + PNG (--pair: with and without its tears)")
+    _stimulus_args(p)
+    p.add_argument("--pair", action="store_true", help="also render the without-tear image of each time")
+
+    p = add("animate", cmd_animate, "render a stimulus as frames, GIF and MP4, updating the scene in place")
+    _stimulus_args(p)
+    p.add_argument("--frames", type=_positive_int, default=None, help="frames from the spec's first time")
+    p.add_argument("--fps", type=float, default=25.0, help="frames per second")
+    p.add_argument("--mode", choices=("inplace", "rebuild"), default="inplace", help="scene update strategy")
+
+    p = add("study", cmd_study, "render a study (a grid of faces, expressions, tears, times) as pairs, "
+            "with manifests, PsychoPy and jsPsych files and a gallery")
+    p.add_argument("spec", type=Path, help="study spec (TOML, see scenes/studies/)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default results/<study name>)")
+    p.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel, for every stimulus")
+    p.add_argument("--resolution", type=_resolution, default=None, help="N or WxH pixels, for every stimulus")
+    p.add_argument("--variant", default=None, help="Mitsuba variant or auto")
+    p.add_argument("--replace", action="store_true",
+                   help="render into a folder another study owns, removing that study's files first")
+
+    p = add("export-scene", cmd_export_scene, "write a stimulus's scene as Mitsuba XML plus PLY meshes")
+    _stimulus_args(p)
+    p.add_argument("--time", type=float, default=None, help="which time (default: the spec's first)")
+    p.add_argument("--without-tear", action="store_true", help="export the without-tear scene")
+
+    p = add("bench", cmd_bench, "benchmarks: seconds per frame (render), deformation speed (deform), "
+            "memory over a long animation (memory); tables printed and saved in results/bench/")
+    from cli.bench import add_arguments
+
+    add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    if args.command is None:
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    from rich.markup import escape
+
+    err_console = console(stderr=True)
+    try:
+        return args.func(args)
+    except Interrupted as err:
+        err_console.print(escape(str(err)))
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        err_console.print("interrupted; nothing half-written was left")
+        return EXIT_INTERRUPTED
+    except FxgenError as err:
+        # Escaped: a message quoting a value such as [nan] or [bold] is not markup.
+        err_console.print(f"[bold red]error:[/] {escape(str(err))}", markup=True)
+        return EXIT_BAD_INPUT if isinstance(err, InputError) else EXIT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,148 @@
+"""Geometry at any time: the one frame source of a stimulus.
+
+A :class:`FrameSource` builds what does not change once (the face, the expression layers bound
+to it, a user's tear meshes) and gives, for any animation time, a :class:`Frame`: the skin
+moved by the expressions, every tear that exists then and the skin's wetness, together. Every
+command that makes geometry (mesh, preview, render, animate, export, study) takes its frames
+from here.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fxgen.errors import InputError
+from fxgen.face.model import Face
+from fxgen.layers import Deformer, prepare
+from fxgen.proximity import MAX_TEAR_EMBED_MM, check_tears_outside_skin
+from fxgen.spec.face import FaceSpec
+from fxgen.spec.tear import DripTear, MeshTear, ShedTear
+from fxgen.tears import tears_at
+
+__all__ = ["Frame", "FrameSource", "build_face"]
+
+
+def build_face(spec: FaceSpec) -> Face:
+    """The face a spec names: a user's mesh with its landmarks (paths as resolved), or the
+    procedural head."""
+    if spec.mesh is not None:
+        from fxgen.face.loading import load_face
+
+        return load_face(spec.mesh, spec.landmarks, skin_tone=spec.tone)
+    from fxgen.face.procedural import procedural_head
+
+    return procedural_head(spec.seed, skin_tone=spec.skin_tone, **spec.params)
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """Everything geometric at one time.
+
+    Attributes
+    ----------
+    time : float
+        Animation time, s.
+    face : Face
+        The face at this time (its skin moved by the expressions; parts and landmarks as at
+        rest).
+    tears : tuple of (str, trimesh.Trimesh)
+        Every tear that exists now, named.
+    wetness : (n_skin,) float32 or None
+        How wet each skin vertex is, in [0, 1] (None when not asked for).
+    generated : tuple of str
+        The tears fxgen's own models built on this frame's face (drip, shed): outside the skin
+        by construction. A user's tear meshes are not among them.
+    allowance_mm : mapping of str to float
+        How deep each tear's vertices may lie inside the skin.
+    """
+
+    time: float
+    face: Face
+    tears: tuple = ()
+    wetness: np.ndarray | None = None
+    generated: tuple = ()
+    allowance_mm: dict = field(default_factory=dict)
+
+    def check_tears(self, *, generated: bool = True) -> None:
+        """:class:`InputError` naming a tear that lies inside the skin. ``generated=False``
+        checks only the user's tear meshes (fxgen's own are outside by construction; their
+        tests say so)."""
+        tears = [(n, m) for n, m in self.tears if generated or n not in self.generated]
+        check_tears_outside_skin(self.face, tears, allowance_mm=self.allowance_mm)
+
+
+class FrameSource:
+    """The face, its expression layers and its tears, evaluated at any time.
+
+    Parameters
+    ----------
+    face : Face
+        The rest face.
+    layers : sequence of fxgen.spec.expression.Layer
+        Expression layers, bound to the face once (shared by every source of the same face
+        and layers).
+    tears : sequence of DripTear, ShedTear or MeshTear
+        fxgen's tears are built on each frame's skin; a mesh tear's file is read once.
+    """
+
+    def __init__(self, face: Face, layers=(), tears=()):
+        self.face = face
+        self.layers = tuple(layers)
+        self.deformer: Deformer | None = None
+        if self.layers:
+            key = ("deformer", tuple(json.dumps(la.model_dump(mode="json"), sort_keys=True)
+                                     for la in self.layers))
+            self.deformer = face.memo(key, lambda: prepare(face, self.layers))
+        self.tear_specs = [t for t in tears if isinstance(t, (DripTear, ShedTear))]
+        self.mesh_tears = [(t.name, _read_tear_mesh(t), MAX_TEAR_EMBED_MM + t.embed_depth_mm)
+                           for t in tears if isinstance(t, MeshTear)]
+
+    @classmethod
+    def for_stimulus(cls, stim, face: Face | None = None) -> "FrameSource":
+        """The frame source of a resolved stimulus (:class:`fxgen.spec.ResolvedStimulus`);
+        ``face`` is the face given in code when the stimulus was resolved with its fingerprint,
+        or the face its spec names, already built."""
+        if face is None:
+            if stim.face_fingerprint is not None:
+                raise InputError(f"{stim.source}: the stimulus's face was given in code; pass it")
+            face = build_face(stim.face)
+        return cls(face, stim.layers, stim.tears)
+
+    def face_at(self, time: float) -> Face:
+        """The face at ``time``: the rest face itself when no expression moves it."""
+        return self.face if self.deformer is None else self.deformer.face_at(time)
+
+    def at(self, time: float, *, wetness: bool = True) -> Frame:
+        """Everything geometric at animation ``time`` (see :class:`Frame`); ``wetness=False``
+        skips the skin's wetness (mesh export needs none)."""
+        time = float(time)
+        if not np.isfinite(time):
+            raise InputError(f"time must be finite, got {time!r}")
+        face = self.face_at(time)
+        wet = np.zeros(len(face.skin.vertices), np.float32) if wetness else None
+        tears: list = []
+        if self.tear_specs:
+            tears, w = tears_at(face, self.tear_specs, time)
+            if wetness:
+                wet = w
+        generated = tuple(name for name, _ in tears)
+        tears += [(name, mesh) for name, mesh, _ in self.mesh_tears]
+        allowance = {name: depth for name, _, depth in self.mesh_tears}
+        return Frame(time, face, tuple(tears), wet, generated, allowance)
+
+
+def _read_tear_mesh(tear: MeshTear):
+    import trimesh
+
+    try:
+        mesh = trimesh.load(tear.path, process=False, force="mesh")
+    except Exception as err:  # trimesh raises many kinds on a bad file
+        raise InputError(f"tear {tear.name!r}: cannot read mesh {tear.path}: {err}") from None
+    if not len(getattr(mesh, "faces", ())):
+        raise InputError(f"tear {tear.name!r}: mesh {tear.path} has no triangles")
+    if not np.isfinite(np.asarray(mesh.vertices)).all():
+        raise InputError(f"tear {tear.name!r}: mesh {tear.path} has NaN or infinite vertices")
+    return mesh

@@ -1,0 +1,449 @@
+"""Expressions as data: pattern layers (Lin & Cheng §3) with their regions and schedules, and the
+presets in ``scenes/expressions/`` that hold them.
+
+These models are the one definition of a layer: the TOML presets are read into them and the
+geometry (:mod:`fxgen.layers`) takes them as they are.
+
+A preset file (``scenes/expressions/<name>.toml``) holds a description, optional ``include`` of
+other presets (by name, looked up in the same folder) and ``[[layers]]``::
+
+    description = "Surprise: horizontal forehead wrinkles"
+    include = []                      # other presets whose layers come first
+
+    [[layers]]
+    name = "crow_{side}"              # "{side}" becomes "l" / "r"
+    sides = ["l", "r"]                # optional: one layer per side, see below
+    amplitude_mm = 0.3                # peak-to-peak, see fxgen.layers
+    x_scale_mm = 1.0                  # mm of skin per unit of the paper's x
+    y_scale_mm = 1.0                  # (default: x_scale_mm)
+    pattern_origin_mm = [-8.0, 0.0]   # the paper's origin in the region frame (mm)
+    plateau = 0.4                     # damping plateau, rho in [0, 1)
+    offset = "mean"                   # "mean" | "max" | "min"
+    valid_fraction = 1.0              # the paper's valid vertices, (0, 1]
+    seed = 0
+    region = { center = "eye_outer_corner_{side}", extents_mm = [9.0, 10.0],
+               u_toward = "eye_inner_corner_{side}", angle_deg = 180.0, offset_mm = [8.0, 0.0] }
+    schedule = { onset = 0.0, ramp = 0.4, hold = inf, release = 0.4, rate = 6.0, t0 = 4.0 }
+    [[layers.terms]]
+    pattern = "eye_corner"
+    params = { alpha = -1.0, beta = -1.5, gamma = 14.0 }
+    weight = 1.0
+
+Sides: a layer with ``sides`` is described for the subject's **left** (``"l"``); its ``"r"``
+copy is the mirror image across the face's ``x = 0`` plane: ``{side}`` in the name and in
+landmark names is replaced, and the region is mirrored (:attr:`RegionSpec.mirror`: the angle is
+negated, one local axis is flipped, so the pattern is mirror-symmetric on the face).
+
+Unknown keys are errors; every error names the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal, Sequence
+
+from pydantic import Field, field_validator, model_validator
+
+from fxgen.errors import InputError
+from fxgen.spec._base import (
+    Model, Number, Seed, Vec3, preset_names, preset_path, read_toml, validate,
+)
+
+__all__ = [
+    "EYE_POUCH_GAMMA_MAX",
+    "Expression",
+    "FOREHEAD_ALPHA_MAX",
+    "Layer",
+    "MAX_AMPLITUDE_MM",
+    "PATTERN_PARAMETERS",
+    "ParamRange",
+    "RegionSpec",
+    "SIDES",
+    "Schedule",
+    "Term",
+    "combine_layers",
+    "expression_names",
+    "load_expression",
+    "smootherstep",
+]
+
+#: Side codes of mirrored layers: the subject's left (as described) and right (mirrored).
+SIDES: tuple[str, ...] = ("l", "r")
+
+#: Largest peak-to-peak amplitude of a layer, mm. Expression wrinkles are folds well under a
+#: millimetre to about a millimetre deep, dimples and eye pouches a few millimetres; 10 mm is
+#: beyond any fold of skin, so a larger value is a typo (a unit slip), not an expression.
+MAX_AMPLITUDE_MM: float = 10.0
+#: Largest ``x_scale_mm`` / ``y_scale_mm``: a metre of skin per unit of the paper's x.
+MAX_SCALE_MM: float = 1000.0
+
+#: Largest ``|alpha|`` of the forehead pattern. Its exponent is at most ``2*|alpha|``, so
+#: ``|alpha| <= 350`` keeps ``exp`` (at most ``e^700``, about 1e304) finite.
+FOREHEAD_ALPHA_MAX: float = 350.0
+#: Largest ``gamma`` of the eye pouch: ``2^1000 / EYE_POUCH_T_MIN`` (about 1e304) is finite.
+EYE_POUCH_GAMMA_MAX: float = 1000.0
+
+
+@dataclass(frozen=True)
+class ParamRange:
+    """An interval of valid values of one scalar parameter (the value must be finite too).
+
+    Attributes
+    ----------
+    low, high : float
+        Bounds; ``-inf`` / ``inf`` mean unbounded.
+    low_open, high_open : bool
+        Whether the bound itself is excluded.
+    """
+
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+
+    def contains(self, value: float) -> bool:
+        """Whether the finite number ``value`` lies in the interval."""
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return bool(above and below)
+
+    def __str__(self) -> str:
+        lo = "(" if (self.low_open or math.isinf(self.low)) else "["
+        hi = ")" if (self.high_open or math.isinf(self.high)) else "]"
+        return f"{lo}{self.low:g}, {self.high:g}{hi}"
+
+
+_ANY = ParamRange()
+
+#: The six basic pattern functions of the paper (§3) and their parameters, in the paper's
+#: order, with the values each may take (:mod:`fxgen.patterns` evaluates them).
+PATTERN_PARAMETERS: dict[str, dict[str, ParamRange]] = {
+    "forehead": {"alpha": ParamRange(-FOREHEAD_ALPHA_MAX, FOREHEAD_ALPHA_MAX), "beta": _ANY},
+    "eye_corner": {"alpha": _ANY, "beta": _ANY, "gamma": _ANY},
+    "cheek": {"alpha": _ANY, "beta": _ANY},
+    "frown": {"alpha": _ANY, "beta": ParamRange(0.0, math.inf, low_open=True)},
+    "dimple": {},
+    "eye_pouch": {"alpha": _ANY, "beta": _ANY, "gamma": ParamRange(0.0, EYE_POUCH_GAMMA_MAX)},
+}
+
+
+def smootherstep(s: float) -> float:
+    """C2 smootherstep ``s^3 (6 s^2 - 15 s + 10)`` of ``s`` clipped to [0, 1]."""
+    s = min(max(float(s), 0.0), 1.0)
+    return s * s * s * (s * (6.0 * s - 15.0) + 10.0)
+
+
+class Term(Model):
+    """One basic pattern of the primary function ``P = sum(weight * pattern(x, y, t))``.
+
+    Attributes
+    ----------
+    pattern : str
+        A key of :data:`PATTERN_PARAMETERS`.
+    params : mapping of str to float
+        Exactly that pattern's parameters, each in its range.
+    weight : float
+        Multiplies the term (default 1).
+    """
+
+    pattern: str
+    params: dict[str, Number] = Field(default_factory=dict)
+    weight: Number = 1.0
+
+    @model_validator(mode="after")
+    def _known(self) -> "Term":
+        ranges = PATTERN_PARAMETERS.get(self.pattern)
+        if ranges is None:
+            raise ValueError(f"unknown pattern {self.pattern!r}; valid patterns: "
+                             f"{', '.join(sorted(PATTERN_PARAMETERS))}")
+        unknown = sorted(set(self.params) - set(ranges))
+        missing = [p for p in ranges if p not in self.params]
+        if unknown or missing:
+            parts = ([f"unknown parameter(s) {', '.join(unknown)}"] if unknown else []) + (
+                [f"missing parameter(s) {', '.join(missing)}"] if missing else [])
+            raise ValueError(f"pattern {self.pattern!r}: {'; '.join(parts)}; expected "
+                             f"parameters: {', '.join(ranges) or 'none'}")
+        for name, rng in ranges.items():
+            if not rng.contains(self.params[name]):
+                raise ValueError(f"{self.pattern}: parameter {name}={self.params[name]!r} is "
+                                 f"outside its valid range {rng}")
+        return self
+
+
+class RegionSpec(Model):
+    """Where a layer acts: the arguments of :func:`fxgen.face.regions.region_from_landmarks`.
+
+    Attributes
+    ----------
+    center : str or (3,) float
+        Landmark name or point (mm).
+    extents_mm : (2,) float or float
+        Half extents along (u, v), mm.
+    shape : str
+        ``"ellipse"`` or ``"rectangle"``.
+    u_toward : str or (3,) float or None
+        Landmark or point that ``u`` points toward (before ``angle_deg``).
+    angle_deg : float
+        Rotation of ``u`` about the normal, counter-clockwise seen from outside.
+    offset_mm : (2,) float
+        Shift of the region centre along (u, v), mm.
+    max_normal_angle_deg : float
+        See ``region_from_landmarks``.
+    mirror : bool
+        This is the mirror image (across the face's ``x = 0`` plane) of the region described for
+        the other side: ``angle_deg`` is negated, a point ``center`` / ``u_toward`` has its x
+        negated, and one local axis is negated (``v`` if ``u_toward`` is given, whose mirror
+        keeps ``u`` and reverses handedness through ``v``; else ``u``, since the default ``u``
+        is world +x on both sides), in ``offset_mm``, in ``pattern_origin_mm`` and in the
+        pattern's coordinates. Landmark names are not changed here (``{side}`` names are
+        replaced when a preset's sides are expanded).
+    """
+
+    center: str | Vec3
+    extents_mm: tuple[Annotated[float, Field(strict=True, gt=0.0)],
+                      Annotated[float, Field(strict=True, gt=0.0)]] \
+        | Annotated[float, Field(strict=True, gt=0.0)]
+    shape: Literal["ellipse", "rectangle"] = "ellipse"
+    u_toward: str | Vec3 | None = None
+    angle_deg: Number = 0.0
+    offset_mm: tuple[Number, Number] = (0.0, 0.0)
+    max_normal_angle_deg: Number = Field(75.0, gt=0.0, le=180.0)
+    mirror: bool = False
+
+    @property
+    def mirror_axis(self) -> int | None:
+        """The local axis (0: u, 1: v) negated for a mirrored region; None if not mirrored."""
+        if not self.mirror:
+            return None
+        return 1 if self.u_toward is not None else 0
+
+
+class Schedule(Model):
+    """Maps animation time (s) to the paper's ``t`` and to the envelope weight.
+
+    Attributes
+    ----------
+    onset : float
+        Animation time (s) at which the layer starts to appear.
+    ramp : float
+        Seconds from 0 to full weight (smootherstep), ``>= 0``.
+    hold : float
+        Seconds at full weight, ``>= 0``; may be ``inf`` (never released).
+    release : float
+        Seconds from full weight back to 0, ``>= 0``.
+    rate : float
+        Paper-``t`` per second, ``>= 0``.
+    t0 : float
+        The paper's ``t`` at onset (and before), ``>= 0``; default 1.
+    """
+
+    onset: Number = 0.0
+    ramp: Number = Field(0.3, ge=0.0)
+    hold: Annotated[float, Field(strict=True, ge=0.0, allow_inf_nan=True)] = math.inf
+    release: Number = Field(0.3, ge=0.0)
+    rate: Number = Field(1.0, ge=0.0)
+    t0: Number = Field(1.0, ge=0.0)
+
+    def paper_t(self, time: float) -> float:
+        """The paper's ``t`` at animation ``time`` (s): ``t0 + rate * max(time - onset, 0)``."""
+        return self.t0 + self.rate * max(float(time) - self.onset, 0.0)
+
+    def envelope(self, time: float) -> float:
+        """The weight ``w(time)`` in [0, 1]: 0 before onset, smootherstep up over ``ramp``, 1 over
+        ``hold``, down over ``release``, 0 after."""
+        since = float(time) - self.onset
+        if since < 0:
+            up = 0.0
+        elif since >= self.ramp:
+            up = 1.0
+        else:
+            up = smootherstep(since / self.ramp) if self.ramp > 0 else 0.0
+        if math.isinf(self.hold):
+            return up
+        after = since - self.ramp - self.hold
+        if after <= 0:
+            return up
+        if self.release > 0:
+            down = 1.0 - smootherstep(after / self.release)
+        else:
+            down = 0.0
+        return min(up, down)
+
+
+class Layer(Model):
+    """A pattern function over a region, animated by a schedule (see :mod:`fxgen.layers`).
+
+    Attributes
+    ----------
+    name : str
+        Unique name (messages, manifests).
+    region : RegionSpec
+        Where it acts.
+    terms : tuple of Term
+        The primary function's basic patterns, at least one.
+    amplitude_mm : float
+        Peak-to-peak displacement (mm) at ``t = t0`` with reference depth parameters, in
+        ``(0, MAX_AMPLITUDE_MM]``.
+    x_scale_mm, y_scale_mm : float
+        Millimetres of skin per unit of the paper's ``x`` / ``y``, ``> 0``
+        (``y_scale_mm`` defaults to ``x_scale_mm``).
+    pattern_origin_mm : (2,) float
+        Where the paper's origin lies in the region's local frame (mm).
+    schedule : Schedule
+        Time mapping and envelope.
+    plateau : float
+        Inner plateau of the damping, in [0, 1).
+    offset : str
+        ``"mean"``, ``"max"`` or ``"min"``: which constant of the pattern is removed.
+    valid_fraction : float
+        Fraction of region vertices displaced (the paper's valid vertices), in (0, 1].
+    seed : int
+        Seed of the valid-vertex choice.
+    """
+
+    name: str = Field(min_length=1)
+    region: RegionSpec
+    terms: tuple[Term, ...] = Field(min_length=1)
+    amplitude_mm: Number = Field(0.5, gt=0.0, le=MAX_AMPLITUDE_MM)
+    x_scale_mm: Number = Field(5.0, gt=0.0, le=MAX_SCALE_MM)
+    y_scale_mm: Number = Field(5.0, gt=0.0, le=MAX_SCALE_MM)
+    pattern_origin_mm: tuple[Number, Number] = (0.0, 0.0)
+    schedule: Schedule = Field(default_factory=Schedule)
+    plateau: Number = Field(0.5, ge=0.0, lt=1.0)
+    offset: Literal["mean", "max", "min"] = "mean"
+    valid_fraction: Number = Field(1.0, gt=0.0, le=1.0)
+    seed: Seed = 0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _y_scale(cls, data):
+        if isinstance(data, dict) and data.get("y_scale_mm") is None:
+            data = {**data, "y_scale_mm": data.get("x_scale_mm", 5.0)}
+        return data
+
+    def with_options(self, **changes) -> "Layer":
+        """A copy with some fields replaced, validated again."""
+        return type(self).model_validate({**self.model_dump(), **changes})
+
+
+class _LayerEntry(Layer):
+    """A layer as a preset file writes it: optionally for both sides, ``{side}`` in its names."""
+
+    sides: tuple[Literal["l", "r"], ...] | None = None
+
+    @field_validator("sides")
+    @classmethod
+    def _unique(cls, v):
+        if v is not None and len(set(v)) != len(v):
+            raise ValueError(f"repeated side in {list(v)!r}")
+        return v
+
+    def expand(self) -> list[Layer]:
+        """The concrete layers: one per side (the ``"r"`` one mirrored), or this one."""
+        data = self.model_dump(exclude={"sides"})
+        if not self.sides:
+            if "{side}" in self.name:
+                raise ValueError(f"name {self.name!r} uses {{side}} but the layer has no sides "
+                                 "(add sides = [\"l\", \"r\"])")
+            return [Layer.model_validate(data)]
+        out = []
+        for side in self.sides:
+            name = self.name.replace("{side}", side) if "{side}" in self.name \
+                else f"{self.name}_{side}"
+            region = {k: (v.replace("{side}", side) if isinstance(v, str) else v)
+                      for k, v in data["region"].items()}
+            region["mirror"] = side == "r"
+            out.append(Layer.model_validate({**data, "name": name, "region": region}))
+        return out
+
+
+class _ExpressionFile(Model):
+    description: str = ""
+    include: tuple[str, ...] = ()
+    layers: tuple[_LayerEntry, ...] = ()
+
+
+class Expression(Model):
+    """A loaded expression preset.
+
+    Attributes
+    ----------
+    name : str
+        The preset name (the file's stem).
+    description : str
+    layers : tuple of Layer
+        Included presets' layers first, then the file's own, sides expanded (l then r).
+    source : str
+        The file it came from.
+    """
+
+    name: str
+    description: str = ""
+    layers: tuple[Layer, ...]
+    source: str = ""
+
+
+def expression_names(folder: Path | None = None) -> list[str]:
+    """Names of the shipped (or ``folder``'s) expression presets, sorted."""
+    return preset_names("expressions", folder)
+
+
+def _load(path: Path, stack: tuple[Path, ...]) -> tuple[str, list[Layer]]:
+    key = path.resolve()
+    if key in stack:
+        chain = " -> ".join(p.stem for p in stack + (key,))
+        raise InputError(f"{path}: include cycle: {chain}")
+    model = validate(_ExpressionFile, read_toml(path), str(path))
+    layers: list[Layer] = []
+    for j, inc in enumerate(model.include):
+        inc_path = path.parent / f"{inc}.toml"
+        if not inc_path.is_file():
+            valid = ", ".join(expression_names(path.parent)) or "none"
+            raise InputError(
+                f"{path}: key 'include.{j}': unknown expression preset {inc!r}; valid: {valid}")
+        layers.extend(_load(inc_path, stack + (key,))[1])
+    for i, entry in enumerate(model.layers):
+        try:
+            layers.extend(entry.expand())
+        except (ValueError, InputError) as err:
+            raise InputError(f"{path}: key 'layers.{i}' ({entry.name!r}): {err}") from None
+    if not layers:
+        raise InputError(f"{path}: the expression has no layers (add [[layers]] or include)")
+    names = [la.name for la in layers]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(f"{path}: repeated layer name(s): {', '.join(dup)}")
+    return model.description, layers
+
+
+def load_expression(name_or_path) -> Expression:
+    """An expression preset by name (``scenes/expressions/<name>.toml``) or from a TOML file.
+
+    Raises
+    ------
+    InputError
+        Unknown preset (the message lists the valid ones), unreadable file, or a bad key (the
+        message names the file and the key).
+    """
+    path = preset_path("expressions", name_or_path)
+    description, layers = _load(path, ())
+    return Expression(name=path.stem, description=description, layers=tuple(layers),
+                      source=str(path))
+
+
+def combine_layers(expressions: Sequence[Expression]) -> tuple[Layer, ...]:
+    """All layers of several expressions, in order; a layer name used twice is an error."""
+    layers: list[Layer] = []
+    seen: dict[str, str] = {}
+    for ex in expressions:
+        for la in ex.layers:
+            if la.name in seen:
+                raise InputError(
+                    f"layer {la.name!r} is in both expression {seen[la.name]!r} and {ex.name!r}; "
+                    "combine expressions that do not share layers")
+            seen[la.name] = ex.name
+            layers.append(la)
+    return tuple(layers)
+

@@ -1,0 +1,161 @@
+"""Faces as data: the built-in head's shape parameters, or a mesh a user brings.
+
+:class:`FaceSpec` is a stimulus's ``[face]`` table: the procedural head (``seed`` draws an
+identity, ``params`` set shape parameters by name) or ``mesh`` + ``landmarks`` files. Parameter
+names and ranges are checked here, before any geometry is built.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pydantic import Field, field_validator, model_validator
+
+from fxgen.constants import DEFAULT_SKIN_TONE
+from fxgen.errors import InputError
+from fxgen.spec._base import Model, Number, Seed, existing_file, file_sha256
+
+__all__ = [
+    "FaceSpec",
+    "PROCEDURAL_GEOMETRY_VERSION",
+    "SHAPE_PARAMETERS",
+    "ShapeParameter",
+    "check_shape_parameters",
+    "resolve_face",
+]
+
+#: Bumped whenever the procedural head's construction changes (the head cache and image ids
+#: include it).
+PROCEDURAL_GEOMETRY_VERSION = 2
+
+
+@dataclass(frozen=True)
+class ShapeParameter:
+    """One continuous shape parameter of the procedural head.
+
+    ``unit`` is ``"mm"`` for lengths or ``"factor"`` for a dimensionless 0..1 amount.
+    """
+
+    name: str
+    low: float
+    default: float
+    high: float
+    unit: str
+    doc: str
+
+    def check(self, value) -> float:
+        """``value`` as a float; :class:`InputError` naming the parameter if out of range."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(
+                f"shape parameter {self.name!r} must be a number in [{self.low:g}, {self.high:g}] "
+                f"{self.unit}, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v) or v < self.low or v > self.high:
+            raise InputError(
+                f"shape parameter {self.name!r} = {value!r} is outside its valid range "
+                f"[{self.low:g}, {self.high:g}] {self.unit}")
+        return v
+
+
+def _P(name, low, default, high, unit, doc):
+    return name, ShapeParameter(name, low, default, high, unit, doc)
+
+
+#: The shape parameters of the procedural head, in the order a seed draws them.
+SHAPE_PARAMETERS: dict[str, ShapeParameter] = dict(
+    [
+        _P("face_width", 124.0, 136.0, 150.0, "mm", "bizygomatic (cheekbone) width of the face"),
+        _P("jaw_width", 94.0, 108.0, 124.0, "mm", "bigonial width of the jaw at its angles"),
+        _P("chin_length", 12.0, 20.0, 30.0, "mm", "drop of the chin below the lower lip "
+           "(larger = longer lower face; menton = stomion - 24 - chin_length)"),
+        _P("nose_length", 42.0, 50.0, 60.0, "mm", "vertical nasion-to-subnasale length; the tip "
+           "and nostrils sit lower on a longer nose"),
+        _P("nose_width", 28.0, 34.0, 42.0, "mm", "alar width (across the nostril wings)"),
+        _P("nose_projection", 13.0, 18.0, 24.0, "mm", "how far the nose tip stands in front of "
+           "the subnasale"),
+        _P("brow_height", -5.0, 0.0, 5.0, "mm", "vertical offset of the brow ridge and glabella"),
+        _P("cheek_fullness", 0.0, 0.5, 1.0, "factor", "soft-tissue fullness of the cheeks "
+           "(0 gaunt .. 1 full)"),
+        _P("lip_fullness", 0.0, 0.5, 1.0, "factor", "lip volume and forward projection "
+           "(0 thin .. 1 full)"),
+        _P("eye_spacing", 57.0, 63.0, 70.0, "mm", "interpupillary distance"),
+        _P("head_length", 182.0, 195.0, 208.0, "mm", "front-to-back length of the cranium"),
+    ]
+)
+
+
+def check_shape_parameters(params) -> dict[str, float]:
+    """The parameters as floats; :class:`InputError` for an unknown name (listing the valid
+    ones) or a value out of its range."""
+    unknown = [k for k in params if k not in SHAPE_PARAMETERS]
+    if unknown:
+        raise InputError(f"unknown shape parameter {unknown[0]!r}; valid names: "
+                         + ", ".join(SHAPE_PARAMETERS))
+    return {k: SHAPE_PARAMETERS[k].check(v) for k, v in params.items()}
+
+
+class FaceSpec(Model):
+    """The face: the procedural head (``seed`` + ``params``) or a user mesh with landmarks.
+
+    Attributes
+    ----------
+    seed : int or None
+        Draws an identity of the procedural head (None: the average head).
+    params : mapping of str to float
+        Shape parameters of the procedural head (:data:`SHAPE_PARAMETERS`), each in its range.
+    skin_tone : float or None
+        0 (very light) to 1 (very dark); None: drawn from the seed, or
+        :data:`fxgen.constants.DEFAULT_SKIN_TONE`.
+    mesh, landmarks : str or None
+        A mesh file of the user's (OBJ, PLY, STL, GLB) and its landmarks file (a relative path
+        is from the spec file's folder).
+    """
+
+    seed: Seed | None = None
+    params: dict[str, Number] = Field(default_factory=dict)
+    skin_tone: Number | None = Field(default=None, ge=0.0, le=1.0)
+    mesh: str | None = None
+    landmarks: str | None = None
+
+    @field_validator("params")
+    @classmethod
+    def _params(cls, v: dict) -> dict:
+        try:
+            return check_shape_parameters(v)
+        except InputError as err:
+            raise ValueError(str(err)) from None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "FaceSpec":
+        if self.mesh is not None and (self.seed is not None or self.params):
+            raise ValueError("give either mesh (+ landmarks) or seed/params, not both")
+        if self.landmarks is not None and self.mesh is None:
+            raise ValueError("landmarks needs mesh")
+        return self
+
+    @property
+    def tone(self) -> float | None:
+        """The skin tone a user mesh gets (its own, or the default); None for the procedural
+        head, which may draw it from its seed."""
+        if self.mesh is None:
+            return self.skin_tone
+        return DEFAULT_SKIN_TONE if self.skin_tone is None else self.skin_tone
+
+
+def resolve_face(spec: FaceSpec, base_dir, where: str) -> tuple[FaceSpec, dict]:
+    """The face spec with its files checked and made absolute, and its record for an id: the
+    procedural head's parameters and construction version, or the files' checksums."""
+    if spec.mesh is None:
+        return spec, {"kind": "procedural", "seed": spec.seed,
+                      "params": dict(sorted(spec.params.items())), "skin_tone": spec.skin_tone,
+                      "geometry_version": PROCEDURAL_GEOMETRY_VERSION}
+    mesh = existing_file(base_dir, spec.mesh, "face.mesh", where, "mesh file")
+    record = {"kind": "mesh", "mesh": spec.mesh, "mesh_sha256": file_sha256(mesh),
+              "skin_tone": spec.tone}
+    update = {"mesh": str(mesh)}
+    if spec.landmarks is not None:
+        lms = existing_file(base_dir, spec.landmarks, "face.landmarks", where, "landmarks file")
+        record.update(landmarks=spec.landmarks, landmarks_sha256=file_sha256(lms))
+        update["landmarks"] = str(lms)
+    return spec.model_copy(update=update), record

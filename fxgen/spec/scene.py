@@ -1,0 +1,188 @@
+"""Cameras, light rigs and render settings: the presets in ``scenes/cameras``, ``scenes/lights``
+and ``scenes/render``, read into frozen, validated models.
+
+Limits are checked here, before anything is allocated: a film of more than :data:`MAX_PIXELS`
+pixels or more than :data:`MAX_SPP` samples per pixel is refused (Mitsuba counts samples and
+indexes rays with 32-bit integers), and :func:`check_film_memory` refuses a film the machine has
+no memory for.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Annotated, Literal
+
+from pydantic import Field, ValidationInfo, field_validator, model_validator
+
+from fxgen.errors import InputError
+from fxgen.spec._base import Color, Integer, Model, Number, Seed, Vec3, load_model, preset_path
+
+__all__ = [
+    "AreaLight",
+    "CameraPreset",
+    "Environment",
+    "LightRig",
+    "MASK_SUBPIXELS",
+    "MAX_PIXELS",
+    "MAX_SPP",
+    "PRESET_KINDS",
+    "RenderSettings",
+    "check_film_memory",
+    "load_preset",
+]
+
+#: Stratified sub-pixel positions per pixel side of the tear-mask pass.
+MASK_SUBPIXELS = 4
+#: Most pixels a film may have: the tear-mask pass traces MASK_SUBPIXELS^2 rays per pixel in one
+#: wavefront, and Mitsuba's wavefront index is a 32-bit integer.
+MAX_PIXELS = (2**32 - 1) // MASK_SUBPIXELS**2
+#: Most samples per pixel: Mitsuba's sample count is a 32-bit integer.
+MAX_SPP = 2**32 - 1
+#: Bytes of memory a rendered pixel needs at the peak (the film, the image, its masks, depth and
+#: normals, and the tear-mask pass's 16 rays per pixel), measured at 1024 x 1024 with rounding up.
+BYTES_PER_PIXEL = 1200
+
+PositiveInt = Annotated[int, Field(strict=True, gt=0)]
+
+
+class CameraPreset(Model):
+    """A perspective camera in millimetres."""
+
+    description: str = ""
+    origin: Vec3
+    target: Vec3
+    up: Vec3 = (0.0, 1.0, 0.0)
+    fov_deg: Number = Field(gt=0.0, lt=180.0)
+
+    @model_validator(mode="after")
+    def _aims(self) -> "CameraPreset":
+        if self.origin == self.target:
+            raise ValueError("origin and target are the same point: the camera looks nowhere")
+        return self
+
+
+class AreaLight(Model):
+    """A rectangular area light facing ``target`` from ``position``."""
+
+    name: str = Field(min_length=1)
+    shape: Literal["rectangle"] = "rectangle"
+    position: Vec3
+    target: Vec3
+    size_mm: tuple[Number, Number]
+    radiance: Color
+
+    @field_validator("size_mm")
+    @classmethod
+    def _positive(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if min(v) <= 0:
+            raise ValueError("both sides must be > 0 mm")
+        return v
+
+
+class Environment(Model):
+    """Light from all around: a constant colour or an HDR environment map file (OpenEXR or
+    Radiance HDR; a relative path is from the spec file's folder)."""
+
+    kind: Literal["constant", "envmap"] = "constant"
+    radiance: Color = (0.0, 0.0, 0.0)
+    filename: str | None = None
+    scale: Number = Field(default=1.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _file(self) -> "Environment":
+        if self.kind == "envmap" and not self.filename:
+            raise ValueError("an envmap environment needs filename = 'path/to/map.exr'")
+        return self
+
+
+class LightRig(Model):
+    """Area lights plus an optional environment."""
+
+    description: str = ""
+    lights: tuple[AreaLight, ...] = ()
+    environment: Environment | None = None
+
+
+class RenderSettings(Model):
+    """Resolution, samples, integrator, the variant to ask for, and the display image."""
+
+    description: str = ""
+    resolution: tuple[PositiveInt, PositiveInt] = (512, 512)
+    sampler: Literal["independent", "stratified", "multijitter", "ldsampler"] = "stratified"
+    spp: Integer = Field(default=64, gt=0, le=MAX_SPP)
+    #: ``tearpath`` (:mod:`render.integrator`): ``path`` with shadow rays that see through tears.
+    integrator: Literal["path", "volpath", "tearpath"] = "path"
+    max_depth: Integer = Field(default=8, ge=1, le=1024)
+    rfilter: Literal["box", "gaussian", "tent"] = "box"
+    variant: str = "auto"
+    seed: Seed = 0
+    #: The display PNG is the linear image times 2**exposure_ev.
+    exposure_ev: Number = Field(default=0.0, ge=-30.0, le=30.0)
+    #: Linear RGB behind the subject in the display PNG (the EXR keeps alpha instead).
+    background: Color = (0.18, 0.18, 0.18)
+    png_bits: Literal[8, 16] = 8
+
+    @field_validator("resolution")
+    @classmethod
+    def _pixels(cls, v: tuple[int, int]) -> tuple[int, int]:
+        w, h = v
+        if w * h > MAX_PIXELS:
+            raise ValueError(
+                f"{w} x {h} = {w * h} pixels is more than {MAX_PIXELS} (the tear mask traces "
+                f"{MASK_SUBPIXELS ** 2} rays a pixel, and Mitsuba indexes rays with 32-bit "
+                "integers)")
+        return v
+
+    @field_validator("spp")
+    @classmethod
+    def _square(cls, v: int, info: ValidationInfo) -> int:
+        sampler = info.data.get("sampler")
+        if sampler in ("stratified", "multijitter") and round(v**0.5) ** 2 != v:
+            raise ValueError(f"the {sampler} sampler needs a square sample count (4, 9, 16, 64, "
+                             f"...); Mitsuba would silently round {v}")
+        return v
+
+    @property
+    def pixels(self) -> int:
+        return int(self.resolution[0]) * int(self.resolution[1])
+
+
+def _machine_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_film_memory(settings: RenderSettings, where: str = "") -> None:
+    """:class:`InputError` (key ``render.resolution``) for a film the machine cannot hold.
+
+    Rendering needs about :data:`BYTES_PER_PIXEL` bytes a pixel at its peak; a film that needs
+    more than half the machine's memory is refused before anything is allocated.
+    """
+    memory = _machine_memory()
+    need = settings.pixels * BYTES_PER_PIXEL
+    if memory is not None and need > memory // 2:
+        w, h = settings.resolution
+        prefix = f"{where}: " if where else ""
+        raise InputError(
+            f"{prefix}key 'render.resolution': a {w} x {h} film needs about {need / 2**30:.1f} GiB "
+            f"to render, more than half of this machine's {memory / 2**30:.1f} GiB")
+
+
+#: Preset kind (folder under scenes/) -> the model it holds.
+PRESET_KINDS: dict[str, type[Model]] = {
+    "cameras": CameraPreset,
+    "lights": LightRig,
+    "render": RenderSettings,
+}
+
+
+def load_preset(kind: str, name: str):
+    """The preset ``name`` of ``kind`` (``cameras``, ``lights``, ``render``); an unknown name lists
+    the valid ones."""
+    if kind not in PRESET_KINDS:
+        raise InputError(f"unknown preset kind {kind!r}; valid: {', '.join(PRESET_KINDS)}")
+    if not isinstance(name, str) or "/" in name or name.endswith(".toml"):
+        raise InputError(f"{kind} preset {name!r}: expected a preset name")
+    return load_model(preset_path(kind, name), PRESET_KINDS[kind])

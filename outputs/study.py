@@ -1,0 +1,180 @@
+"""A study's folder: who owns it, what is finished, and the files an experiment reads.
+
+Layout (``results/<study>/``)::
+
+    stimuli/<label>_<image id>.exr, .png   every distinct image once
+    manifest.json, manifest.csv            every image (once) and every pair (by its images' ids)
+    pairs.csv                              per pair: how and where its two images differ (FLIP too)
+    exports/psychopy_conditions.csv        a PsychoPy conditions file (a row per pair member)
+    exports/jspsych_timeline_variables.json jsPsych ``timeline_variables`` and ``preload``
+    index.html                             the set to look at: pairs side by side
+    run.json                               versions, variant, machine, timings
+    .fxgen/study.json                      which study owns the folder
+    .fxgen/records/<stimulus id>.json      one per finished stimulus: its images and pairs
+
+A stimulus's record is written as soon as its files are in place, so a run that is killed
+loses only the stimulus it was rendering; the next run reuses every recorded stimulus whose
+files still match their checksums.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+import platform
+import shutil
+
+from fxgen.errors import InputError
+from outputs.results import check_output_folder, csv_text, sha256_file, write_json, write_text
+
+__all__ = ["StudyFolder"]
+
+#: The folder fxgen keeps its own bookkeeping in, inside a study folder.
+STATE_DIR = ".fxgen"
+
+
+class StudyFolder:
+    """The folder of one study: checked, claimed and written through this object.
+
+    Parameters
+    ----------
+    path : path
+        The folder (made if missing).
+    study : str
+        The study's name. A folder another study owns is refused (the message names both)
+        unless ``replace``, which first removes the files that study wrote there.
+    replace : bool
+        Take over a folder another study owns.
+    what : str
+        How messages name the folder (the command line's ``--out``).
+    """
+
+    def __init__(self, path, study: str, *, replace: bool = False, what: str = "study folder"):
+        self.path = check_output_folder(path, what=what)
+        self.study = study
+        self.what = what
+        self.stimuli = self.path / "stimuli"
+        self.state = self.path / STATE_DIR
+        self.records = self.state / "records"
+        owner = self.owner()
+        if owner is not None and owner != study:
+            if not replace:
+                raise InputError(
+                    f"{what} {self.path} holds study {owner!r}, not {study!r}: choose another "
+                    f"folder, or pass --replace to remove {owner!r}'s files and render {study!r} "
+                    "there")
+        elif owner is None and self.path.is_dir() and any(self.path.iterdir()):
+            raise InputError(
+                f"{what} {self.path} is not empty and holds no fxgen study: choose an empty or "
+                "new folder (fxgen will not mix a study with other files)")
+        self._replace = replace and owner is not None and owner != study
+
+    def owner(self) -> str | None:
+        """The name of the study that owns the folder (its marker, or the manifest an earlier
+        fxgen wrote), or None."""
+        for path in (self.state / "study.json", self.path / "manifest.json"):
+            try:
+                return str(json.loads(path.read_text())["study"])
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+        return None
+
+    def claim(self) -> None:
+        """Make the folder this study's (after removing another study's files with ``replace``)."""
+        if self._replace:
+            self._remove_owned()
+        self.records.mkdir(parents=True, exist_ok=True)
+        write_json(self.state / "study.json", {"study": self.study})
+
+    def _remove_owned(self) -> None:
+        for name in ("manifest.json", "manifest.csv", "pairs.csv", "index.html", "run.json"):
+            (self.path / name).unlink(missing_ok=True)
+        for sub in ("stimuli", "exports", STATE_DIR):
+            shutil.rmtree(self.path / sub, ignore_errors=True)
+
+    # -- finished stimuli --------------------------------------------------------------------
+
+    def completed(self) -> dict[str, dict]:
+        """Every recorded stimulus, by id (unreadable records are ignored)."""
+        out = {}
+        for path in sorted(self.records.glob("*.json")) if self.records.is_dir() else ():
+            try:
+                record = json.loads(path.read_text())
+                out[record["stimulus_id"]] = record
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+        return out
+
+    def still_valid(self, record: dict) -> bool:
+        """Whether every file of a record is there with the checksum it had."""
+        for image in record.get("images", ()):
+            for kind in ("png", "exr"):
+                path = self.stimuli / image[kind]
+                if not path.is_file() or sha256_file(path) != image[f"{kind}_sha256"]:
+                    return False
+        return bool(record.get("images"))
+
+    def record(self, record: dict) -> None:
+        """Note a stimulus as finished (its files must be in place already)."""
+        write_json(self.records / f"{record['stimulus_id']}.json", record)
+
+    # -- the files an experiment reads -------------------------------------------------------
+
+    def write_summary(self, *, description: str, spec: dict, images: list[dict],
+                      pairs: list[dict], run: dict) -> None:
+        """The manifests, the experiment files, the gallery and ``run.json``."""
+        write_json(self.path / "manifest.json", {
+            "study": self.study, "description": description, "spec": spec,
+            "images": images, "pairs": pairs})
+        write_text(self.path / "manifest.csv", csv_text(images))
+        write_text(self.path / "pairs.csv", csv_text(pairs))
+        by_id = {im["image_id"]: im for im in images}
+        keep = ("pair_id", "stimulus_id", "time", "face_label", "expressions", "tears")
+        # PsychoPy: a conditions file for a loop (TrialHandler / Builder), one row per image of
+        # each pair; `image` is relative to the study folder.
+        conditions = []
+        for p in pairs:
+            for tag, key in (("with", "with_image"), ("without", "without_image")):
+                conditions.append({"image": f"stimuli/{by_id[p[key]]['png']}", "tear": tag,
+                                   "image_id": p[key], **{k: p[k] for k in keep}})
+        write_text(self.path / "exports" / "psychopy_conditions.csv", csv_text(conditions))
+        # jsPsych: `timeline_variables` (jsPsych.timelineVariable("stimulus") in any image
+        # plugin) and the list to preload, each image once.
+        write_json(self.path / "exports" / "jspsych_timeline_variables.json", {
+            "timeline_variables": [{"stimulus": c["image"], **{k: v for k, v in c.items()
+                                                               if k != "image"}}
+                                   for c in conditions],
+            "preload": sorted({c["image"] for c in conditions}),
+        })
+        write_text(self.path / "index.html", _gallery(self.study, description, pairs, by_id))
+        write_json(self.path / "run.json", {
+            "study": self.study,
+            "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
+                        "python": platform.python_version()},
+            **run, "images": len(images), "pairs": len(pairs)})
+
+
+def _gallery(study: str, description: str, pairs: list[dict], by_id: dict) -> str:
+    """A self-contained HTML page: every pair side by side with its factors and differences."""
+    e = html.escape
+    rows = []
+    for p in pairs:
+        with_png, without_png = by_id[p["with_image"]]["png"], by_id[p["without_image"]]["png"]
+        rows.append(
+            "<figure>"
+            f"<div class='pair'><img src='stimuli/{e(with_png)}' alt='with tear' loading='lazy'>"
+            f"<img src='stimuli/{e(without_png)}' alt='without tear' loading='lazy'></div>"
+            f"<figcaption><b>{e(p['face_label'])}</b> · {e(p['expressions'])} · {e(p['tears'])} · "
+            f"t = {p['time']:g} s<br>tear {p['tear_pixels']:.0f} px, differs on "
+            f"{p['differing_pixels']} px · pair {e(p['pair_id'])}</figcaption></figure>")
+    return (
+        "<!doctype html><html lang='en'><head><meta charset='utf-8'>"
+        f"<title>{e(study)}</title><style>"
+        "body{font:14px system-ui,sans-serif;margin:1.5em;background:#222;color:#ddd}"
+        "figure{display:inline-block;margin:0 1em 1.5em 0;vertical-align:top}"
+        ".pair img{width:256px;height:auto;margin-right:2px;image-rendering:auto}"
+        "figcaption{max-width:520px}</style></head><body>"
+        f"<h1>{e(study)}</h1><p>{e(description)}</p>"
+        f"<p>{len(pairs)} pairs; in each, left: with the tear, right: without.</p>"
+        + "".join(rows) + "</body></html>\n")

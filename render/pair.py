@@ -1,0 +1,155 @@
+"""A stimulus's images, rendered in memory: a frame in, images, AOVs and masks out.
+
+A :class:`Renderer` holds what the images of one stimulus share (camera, lights, settings,
+skin model, the Mitsuba variant) and renders frames (:class:`fxgen.frames.Frame`) with or
+without their tears. It writes no files.
+
+Pairs. Both images of a pair are rendered from scenes that differ only by the tear: the same
+camera, lights, sampler, seed, spp and box filter, and the same skin BSDF (the wet-skin blend,
+with the tear's wetness in one image and zero wetness in the other), loaded with
+``optimize=False``. Mitsuba's samplers draw a pixel's random numbers from (seed, pixel, sample
+index) alone, so a path that never meets the tear (nor its wetness) computes the same numbers
+in both images, bit for bit. The difference mask says where that does not hold. The
+without-tear image does not depend on the tears, so one may serve several pairs.
+"""
+
+from __future__ import annotations
+
+import logging
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+
+from fxgen.errors import InputError
+from fxgen.spec.scene import MASK_SUBPIXELS
+from render.masks import difference_mask, primary_aovs, tear_shapes_of
+from render.scene import build_shapes, load_scene, scene_dict, shape_specs
+from render.variants import use_variant
+
+__all__ = ["Image", "Pair", "Renderer", "render_image"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class Image:
+    """One rendered image, in memory.
+
+    Attributes
+    ----------
+    pixels : (h, w, 4) float32
+        Linear RGBA as Mitsuba returned it (NaN or infinity possible; :attr:`rgba` has none).
+    depth : (h, w) float32
+        Distance along the camera's axis to what each pixel's centre sees (mm; 0 for nothing).
+    normal : (h, w, 3) float32
+        World-space shading normal there.
+    tear_mask : (h, w) float32 or None
+        Fraction of each pixel where a tear is seen directly (with-tear images).
+    seconds : float
+        Time spent in ``mi.render``.
+    """
+
+    pixels: np.ndarray
+    depth: np.ndarray
+    normal: np.ndarray
+    tear_mask: np.ndarray | None
+    seconds: float
+
+    @property
+    def nonfinite(self) -> int:
+        """Pixels holding NaN or infinity (written as 0)."""
+        return int(np.count_nonzero(~np.all(np.isfinite(self.pixels), axis=-1)))
+
+    @property
+    def rgba(self) -> np.ndarray:
+        """The pixels with NaN and infinity replaced by 0."""
+        return np.nan_to_num(self.pixels, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class Pair:
+    """A with-tear image, its without-tear image, and where the two differ (to the bit)."""
+
+    with_tear: Image
+    without_tear: Image
+    diff_mask: np.ndarray
+
+    @property
+    def tear_pixels(self) -> float:
+        """The tear's summed pixel coverage."""
+        return float(self.with_tear.tear_mask.sum())
+
+    @property
+    def differing_pixels(self) -> int:
+        return int(self.diff_mask.sum())
+
+
+def render_image(scene, settings) -> tuple[np.ndarray, float]:
+    """``mi.render`` with the settings' spp and seed (always explicit: spp sticks otherwise);
+    the raw (h, w, 4) float32 image and the seconds it took."""
+    import mitsuba as mi
+
+    start = _time.perf_counter()
+    img = mi.render(scene, spp=settings.spp, seed=settings.seed)
+    arr = np.array(img, dtype=np.float32)
+    return arr, _time.perf_counter() - start
+
+
+class Renderer:
+    """Renders the images of one stimulus (:class:`fxgen.spec.ResolvedStimulus`) frame by frame.
+
+    ``variant`` (default: the stimulus's settings) is chosen and set once, here, before anything
+    renders; an unknown or unusable one is an :class:`InputError`.
+    """
+
+    def __init__(self, stim, *, variant: str | None = None, pairs: bool = True):
+        self.stim = stim
+        self.settings = stim.settings
+        if pairs and self.settings.rfilter != "box":
+            raise InputError(
+                f"{stim.source}: key 'render.rfilter': pairs need 'box' (got "
+                f"{self.settings.rfilter!r}): other filters splat across pixels in an order that "
+                "varies with threads")
+        self.choice = use_variant(variant or self.settings.variant)
+
+    def shape_specs(self, frame, *, with_tear: bool):
+        """The meshes of one image: the tears and their wetness only ``with_tear``.
+
+        The wet-skin BSDF is used in both images of a stimulus that has tears (zero wetness in
+        the without-tear one), so the skin's code path and random-number use are the same in
+        both.
+        """
+        has_tears = bool(self.stim.tears)
+        return shape_specs(
+            frame.face,
+            tears=frame.tears if with_tear else (),
+            wetness=frame.wetness if (with_tear and has_tears) else None,
+            wet=has_tears,
+            skin_model=self.stim.spec.skin_model,
+            tear_absorption=self.stim.spec.tear_absorption_per_mm,
+        )
+
+    def scene_dict(self, frame, *, with_tear: bool = True) -> dict:
+        """The Mitsuba scene dict of one image (meshes built through the mesh adapter)."""
+        shapes = build_shapes(self.shape_specs(frame, with_tear=with_tear))
+        return scene_dict(self.stim.camera, self.stim.lights, self.settings, shapes)
+
+    def render(self, frame, *, with_tear: bool) -> Image:
+        """One image of ``frame``: with its tears (and their mask) or without."""
+        scene = load_scene(self.scene_dict(frame, with_tear=with_tear))
+        pixels, seconds = render_image(scene, self.settings)
+        if with_tear:
+            aovs = primary_aovs(scene, tear_shapes_of(scene), subpixels=MASK_SUBPIXELS)
+        else:
+            aovs = primary_aovs(scene, [], subpixels=1)
+        return Image(pixels, aovs.depth, aovs.normal, aovs.tear_mask if with_tear else None,
+                     seconds)
+
+    def pair(self, frame, without_tear: Image | None = None) -> Pair:
+        """The pair at ``frame``: the with-tear image, the without-tear one (rendered unless
+        given, when another pair has it already), and their difference mask."""
+        with_tear = self.render(frame, with_tear=True)
+        if without_tear is None:
+            without_tear = self.render(frame, with_tear=False)
+        return Pair(with_tear, without_tear, difference_mask(with_tear.pixels, without_tear.pixels))
