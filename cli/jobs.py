@@ -487,11 +487,13 @@ def animate(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25
 # -- previews -----------------------------------------------------------------------------------
 
 
-def preview(stimuli, out_dir, *, variant: str | None = None, what: str = "--out") -> list[dict]:
+def preview(stimuli, out_dir, *, face=None, variant: str | None = None,
+            what: str = "output folder") -> list[dict]:
     """``fxgen preview``: each resolved stimulus (one per camera view, named after it) rendered
-    with its tears to ``<view>.exr`` and ``<view>.png`` in ``out_dir``; the face is built once."""
+    with its tears to ``<view>.exr`` and ``<view>.png`` in ``out_dir``; the face is built once
+    (``face``: the face given in code that the stimuli were resolved with)."""
     out = check_output_folder(out_dir, what=what)
-    faces = FaceCache()
+    faces = FaceCache(face)
     views = []
     with staged_dir(out) as stage:
         for stim in stimuli:

@@ -253,7 +253,7 @@ def cmd_preview(args) -> int:
             stimuli.append(resolve(spec, source="preview options", name=view))
     except InputError as err:
         raise _blame(err, {**options, "camera.preset": "--views"}) from None
-    views = jobs.preview(stimuli, args.out)
+    views = jobs.preview(stimuli, args.out, what="--out")
     con = console()
     con.print(f"variant {views[0]['variant']} ({views[0]['variant_reason']})")
     for v in views:

@@ -6,10 +6,11 @@ import sys
 
 import pytest
 
+from cli.main import build_parser, main
 from fxgen import __version__
-from fxgen.cli import build_parser, main
 
-SUBCOMMANDS = ["info", "face", "preview", "mesh", "render", "animate", "export-scene", "study"]
+SUBCOMMANDS = ["info", "face", "preview", "mesh", "render", "animate", "export-scene", "study",
+               "bench"]
 
 
 def test01_every_subcommand_has_help_and_version(capsys):
@@ -29,22 +30,52 @@ def test02_parser_knows_the_subcommands():
     assert set(SUBCOMMANDS) <= set(sub.choices)
 
 
-def test03_importing_fxgen_never_imports_mitsuba():
-    code = (
-        "import sys, fxgen, fxgen.cli, fxgen.face, fxgen.meshio, fxgen.patterns;"
-        "from fxgen.face import procedural, loading, regions;"
-        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in ('mitsuba', 'drjit', 'render'))))"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", "import json;" + code], capture_output=True, text=True, check=True
-    )
-    assert json.loads(out.stdout) == []
+_IMPORT_ALL = """
+import importlib, json, pkgutil, sys
+import {package}
+for m in pkgutil.walk_packages({package}.__path__, "{package}."):
+    importlib.import_module(m.name)
+print(json.dumps(sorted({{m.split(".")[0] for m in sys.modules}})))
+"""
+
+
+def _imported_by(package: str) -> set[str]:
+    """Top-level packages in ``sys.modules`` after a fresh interpreter imports ``package`` and
+    every module in it."""
+    out = subprocess.run([sys.executable, "-c", _IMPORT_ALL.format(package=package)],
+                         capture_output=True, text=True, check=True)
+    return set(json.loads(out.stdout))
+
+
+def test03_fxgen_never_imports_the_renderer_and_the_spec_layer_no_geometry():
+    """The layer rule at run time: every fxgen module imports neither render, outputs, cli,
+    mitsuba nor drjit; the spec layer not even numpy; outputs never Mitsuba or render.
+    (``lint-imports`` checks the same on every import statement; see test_layers_contracts.)"""
+    assert not _imported_by("fxgen") & {"render", "outputs", "cli", "mitsuba", "drjit"}
+    assert not _imported_by("fxgen.spec") & {"numpy", "scipy", "trimesh", "render", "mitsuba"}
+    assert not _imported_by("outputs") & {"render", "cli", "mitsuba", "drjit", "trimesh"}
+
+
+def test03b_import_linter_contracts_hold():
+    """Every import statement, function-local ones included, obeys the layers (the contracts
+    in pyproject.toml's [tool.importlinter]): a static check."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = ("import sys; from importlinter.cli import lint_imports; "
+            "sys.exit(lint_imports(config_filename='pyproject.toml', no_cache=True))")
+    done = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "Contracts: 4 kept, 0 broken." in done.stdout
 
 
 def test04_unsupported_output_format_exit_2_nothing_written(tmp_path, capsys):
     out = tmp_path / "head.stl"
-    assert main(["face", "--out", str(out)]) == 2
+    assert main(["face", "--out", str(out)]) == 2  # refused before any head is built
     assert "unsupported mesh format '.stl'" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+    assert main(["face", "--seed", "-1", "--out", str(tmp_path / "h.ply")]) == 2
+    assert "--seed (key 'face.seed')" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
 
 

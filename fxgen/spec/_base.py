@@ -59,6 +59,11 @@ def preset_names(kind: str, folder: Path | None = None) -> list[str]:
     return sorted(p.stem for p in folder.glob("*.toml"))
 
 
+#: How messages name a preset of each kind (its folder under scenes/).
+_KIND_NAMES = {"cameras": "camera", "lights": "light rig", "render": "render settings",
+               "expressions": "expression", "tears": "tear"}
+
+
 def preset_path(kind: str, name_or_path) -> Path:
     """The file of a preset given by name (``scenes/<kind>/<name>.toml``) or by path (anything
     with a ``/`` or ending in ``.toml``); an unknown name lists the valid ones."""
@@ -67,12 +72,12 @@ def preset_path(kind: str, name_or_path) -> Path:
     if isinstance(name_or_path, os.PathLike) or path.suffix.lower() == ".toml" or "/" in text \
             or os.sep in text:
         if not path.is_file():
-            raise InputError(f"{path}: no such {kind} file")
+            raise InputError(f"{path}: no such {_KIND_NAMES.get(kind, kind)} file")
         return path
     path = preset_dir(kind) / f"{text}.toml"
     if not path.is_file():
         valid = ", ".join(preset_names(kind)) or "none"
-        raise InputError(f"unknown {kind} preset {text!r}; valid: {valid}")
+        raise InputError(f"unknown {_KIND_NAMES.get(kind, kind)} preset {text!r}; valid: {valid}")
     return path
 
 

@@ -407,8 +407,8 @@ def _load(path: Path, stack: tuple[Path, ...]) -> tuple[str, list[Layer]]:
     for i, entry in enumerate(model.layers):
         try:
             layers.extend(entry.expand())
-        except (ValueError, InputError) as err:
-            raise InputError(f"{path}: key 'layers.{i}' ({entry.name!r}): {err}") from None
+        except ValueError as err:  # the only thing expanding can find: {side} without sides
+            raise InputError(f"{path}: key 'layers.{i}.name': {err}") from None
     if not layers:
         raise InputError(f"{path}: the expression has no layers (add [[layers]] or include)")
     names = [la.name for la in layers]

@@ -154,13 +154,14 @@ def _machine_memory() -> int | None:
         return None
 
 
-def check_film_memory(settings: RenderSettings, where: str = "") -> None:
+def check_film_memory(settings: RenderSettings, where: str = "", *, memory: int | None = None) -> None:
     """:class:`InputError` (key ``render.resolution``) for a film the machine cannot hold.
 
     Rendering needs about :data:`BYTES_PER_PIXEL` bytes a pixel at its peak; a film that needs
-    more than half the machine's memory is refused before anything is allocated.
+    more than half the machine's memory (``memory`` bytes; default: this machine's) is refused
+    before anything is allocated.
     """
-    memory = _machine_memory()
+    memory = _machine_memory() if memory is None else memory
     need = settings.pixels * BYTES_PER_PIXEL
     if memory is not None and need > memory // 2:
         w, h = settings.resolution

@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
 import pytest
 import trimesh
 
-from fxgen.animation import (
-    add_mesh_arguments, parse_times, read_accessor, read_glb, run_mesh, write_animation,
-)
+from fxgen.animation import read_accessor, read_glb, write_animation
 from fxgen.errors import InputError
-from fxgen.expressions import load_expression
-from fxgen.layers import prepare
+from fxgen.frames import FrameSource
+from fxgen.spec import load_expression
+from fxgen.spec.times import parse_times
 
 
 @pytest.mark.parametrize("spec,expected", [
@@ -54,9 +52,9 @@ def eyed_face(face_factory):
 @pytest.fixture(scope="module")
 def written(eyed_face, tmp_path_factory):
     out = tmp_path_factory.mktemp("anim")
-    deformer = prepare(eyed_face, load_expression("smile").layers)
-    files = write_animation(eyed_face, deformer, "0:1:0.25", out)
-    return deformer, files, out
+    source = FrameSource(eyed_face, load_expression("smile").layers)
+    files = write_animation(source, "0:1:0.25", out)
+    return source.deformer, files, out
 
 
 def test04_ply_frames_keep_vertex_order(written, eyed_face):
@@ -127,28 +125,46 @@ def test06_manifest(written):
     assert all((out / f).is_file() for f in m["files"]["frames"])
 
 
-def test07_layers_and_bad_times(eyed_face, tmp_path, face_factory):
-    layers = load_expression("frown").layers
-    files = write_animation(eyed_face, layers, [0.0, 0.5], tmp_path / "a", ply=False)
+def test07_bad_times_and_a_failing_frame_leave_nothing(eyed_face, tmp_path):
+    source = FrameSource(eyed_face, load_expression("frown").layers)
+    files = write_animation(source, [0.0, 0.5], tmp_path / "a", ply=False)
     assert files.frames == () and files.glb.is_file()
     with pytest.raises(InputError, match="times"):
-        write_animation(eyed_face, layers, "0:1:-1", tmp_path / "b")
-    other = face_factory(subdivisions=5)
-    with pytest.raises(InputError, match="another face"):
-        write_animation(other, prepare(eyed_face, layers), "0", tmp_path / "c")
+        write_animation(source, "0:1:-1", tmp_path / "b")
+    assert not (tmp_path / "b").exists()
+
+    class FailsLater(FrameSource):
+        calls = 0
+
+        def at(self, time, **kw):
+            FailsLater.calls += 1
+            if FailsLater.calls == 3:
+                raise InputError("the third frame cannot be built")
+            return super().at(time, **kw)
+
+    with pytest.raises(InputError, match="third frame"):
+        write_animation(FailsLater(eyed_face, load_expression("frown").layers), "0:1:0.25",
+                        tmp_path / "c")
+    assert not (tmp_path / "c").exists()  # the first two frames were not left behind
 
 
 def test08_mesh_command(eyed_face, tmp_path):
-    p = argparse.ArgumentParser()
-    add_mesh_arguments(p)
-    args = p.parse_args(["--expression", "frown", "--expression", "tremble", "--times", "0:0.5:0.25",
-                         "--out", str(tmp_path / "m"), "--valid-fraction", "0.5", "--no-frames"])
-    assert run_mesh(args, eyed_face) == 0
-    m = json.loads((tmp_path / "m" / "manifest.json").read_text())
+    from cli.main import main
+    from fxgen.meshio import write_face
+
+    mesh, landmarks = write_face(eyed_face, tmp_path / "face.ply")
+    out = tmp_path / "m"
+    assert main(["mesh", "--face", str(mesh), "--landmarks", str(landmarks),
+                 "--expression", "frown", "--expression", "tremble", "--times", "0:0.5:0.25",
+                 "--out", str(out), "--valid-fraction", "0.5", "--no-frames"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
     assert [e["name"] for e in m["expressions"]] == ["frown", "tremble"]
     for la in m["layers"]:
         assert la["valid_vertices"] == round(0.5 * la["region_vertices"])
-    assert (tmp_path / "m" / "animation.glb").is_file()
+    assert (out / "animation.glb").is_file()
+    assert main(["mesh", "--face", str(mesh), "--landmarks", str(landmarks), "--expression",
+                 "frown", "--out", str(tmp_path / "bad"), "--valid-fraction", "1.5"]) == 2
+    assert not (tmp_path / "bad").exists()
 
 
 def test_tears_follow_frames_in_ply_and_glb(tmp_path):
@@ -161,11 +177,11 @@ def test_tears_follow_frames_in_ply_and_glb(tmp_path):
     sys.path.insert(0, str(Path(__file__).parent))
     from _tear_faces import ellipsoid_head
 
-    from fxgen.animation import read_accessor, read_glb, write_animation
-    from fxgen.tears import default_tear
+    from fxgen.spec import default_tear
 
     face = ellipsoid_head(5)
-    files = write_animation(face, [], "0.5:1.5:0.5", tmp_path, tears=[default_tear("shed", "left")])
+    files = write_animation(FrameSource(face, tears=[default_tear("shed", "left")]), "0.5:1.5:0.5",
+                            tmp_path)
     tear_plys = sorted(tmp_path.glob("shed_left_frame_*.ply"))
     assert len(tear_plys) == 3
     sizes = []

@@ -1,4 +1,5 @@
-"""Tests of fxgen.expressions: the TOML presets, sides, validation, faces of different shapes."""
+"""Expression presets (fxgen.spec.expression): the TOML files, sides, validation, faces of
+different shapes."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from fxgen.errors import InputError
-from fxgen.expressions import combine_layers, expression_names, load_expression
+from fxgen.spec.expression import combine_layers, expression_names, load_expression
 from fxgen.layers import prepare
 
 REQUIRED = {"surprise", "frown", "smile_eyes", "cheek", "dimples", "tremble", "sad", "smile"}
@@ -131,6 +132,9 @@ def test07_user_file_and_errors_name_file_and_key(tmp_path, sphere_face):
         GOOD.replace("alpha = 1.0", 'alpha = "deep"'): r"mine\.toml.*layers\.0.*alpha.*'deep'",
         GOOD.replace("amplitude_mm = 0.3", "amplitude_mm = -0.3"):
             r"mine\.toml.*layers\.0\.amplitude_mm",
+        GOOD.replace("amplitude_mm = 0.3", "amplitude_mm = 1e9"):
+            r"mine\.toml.*layers\.0\.amplitude_mm.*less than or equal to 10",
+        GOOD.replace("x_scale_mm = 4.0", "x_scale_mm = nan"): r"mine\.toml.*layers\.0\.x_scale_mm.*finite",
         GOOD.replace('sides = ["l", "r"]', 'sides = ["left"]'): r"mine\.toml.*layers\.0\.sides",
         GOOD.replace('sides = ["l", "r"]\n', ""): r"mine\.toml.*layers\.0\.name.*\{side\}",
         "layers = [": r"mine\.toml.*not valid TOML",

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from pydantic import ValidationError
+
 from fxgen import patterns
-from fxgen.bench_deform import grid_face
 from fxgen.errors import InputError, MissingLandmarkError
-from fxgen.layers import (
-    Layer, RegionSpec, Schedule, Term, damping, prepare, smootherstep, valid_subset,
-    vertex_areas,
-)
+from fxgen.face.synthetic import grid_face
+from fxgen.layers import damping, prepare, smootherstep, valid_subset, vertex_areas
+from fxgen.spec.expression import Layer, RegionSpec, Schedule, Term
 
 PARAMS = {
     "forehead": {"alpha": 1.0, "beta": 0.5},
@@ -33,8 +33,8 @@ def layer(pattern="cheek", *, name=None, center="cheek_l", extents=(14.0, 12.0),
     kw.setdefault("x_scale_mm", SCALES[pattern])
     return Layer(
         name=name or f"test_{pattern}",
-        region=RegionSpec(center, extents),
-        terms=(Term(pattern, PARAMS[pattern] if params is None else params),),
+        region=RegionSpec(center=center, extents_mm=extents),
+        terms=(Term(pattern=pattern, params=PARAMS[pattern] if params is None else params),),
         schedule=schedule,
         **kw,
     )
@@ -70,7 +70,7 @@ def test01_damping_plateau_and_border():
 def test02_schedule_envelope_and_paper_t():
     s = Schedule(onset=0.5, ramp=0.4, hold=1.0, release=0.3, rate=2.0, t0=0.25)
     times = np.linspace(0, 3, 3001)
-    w = s.envelope(times)
+    w = np.array([s.envelope(t) for t in times])
     assert np.all(w[times <= 0.5] == 0.0)
     assert np.all(w[(times >= 0.9) & (times <= 1.9)] == 1.0)
     assert np.all(w[times >= 2.2] == 0.0)
@@ -78,8 +78,12 @@ def test02_schedule_envelope_and_paper_t():
     assert np.max(np.abs(np.diff(w))) < 0.01  # continuous, smooth ramps
     assert s.paper_t(0.0) == 0.25 and s.paper_t(0.5) == 0.25
     assert s.paper_t(2.5) == pytest.approx(0.25 + 2.0 * 2.0)  # keeps running after release
-    with pytest.raises(InputError, match="rate"):
+    with pytest.raises(ValidationError, match="rate"):
         Schedule(rate=-1.0)
+    # The scalar envelope is the vectorised smootherstep's, value for value.
+    ramp = (times - 0.5) / 0.4
+    rising = (times > 0.5) & (times < 0.9)
+    np.testing.assert_array_equal(w[rising], smootherstep(ramp[rising]))
 
 
 # ------------------------------------------------------------------------- displacement field
@@ -179,7 +183,8 @@ def flat_face():
 
 @pytest.mark.parametrize("beta,x_scale", [(5.0, 4.0), (8.0, 2.5)])
 def test08_cheek_ring_spacing_in_mm(flat_face, beta, x_scale):
-    la = Layer("rings", RegionSpec("c", (18.0, 18.0)), (Term("cheek", {"alpha": 1.0, "beta": beta}),),
+    la = Layer(name="rings", region=RegionSpec(center="c", extents_mm=(18.0, 18.0)),
+               terms=(Term(pattern="cheek", params={"alpha": 1.0, "beta": beta}),),
                x_scale_mm=x_scale, schedule=HOLD, plateau=0.8)
     d = prepare(flat_face, [la])
     pl = d.layers[0]
@@ -286,18 +291,22 @@ def test14_vertex_order_count_and_no_nan(sphere_face):
 # ------------------------------------------------------------------------- errors
 
 
-def test15_errors_name_the_layer_key_and_value(sphere_face):
-    with pytest.raises(InputError, match=r"'bad'.*unknown pattern 'wrinkle'.*cheek, dimple"):
-        Layer("bad", RegionSpec("cheek_l", (10, 10)), (Term("wrinkle", {}),))
-    with pytest.raises(InputError, match=r"'bad'.*alpha.*'deep'"):
-        Layer("bad", RegionSpec("cheek_l", (10, 10)), (Term("cheek", {"alpha": "deep", "beta": 1}),))
-    with pytest.raises(InputError, match=r"'bad'.*gamma=-1"):
-        Layer("bad", RegionSpec("cheek_l", (10, 10)),
-              (Term("eye_pouch", {"alpha": 1, "beta": 1, "gamma": -1}),))
-    with pytest.raises(InputError, match=r"'bad'.*missing parameter.*beta"):
-        Layer("bad", RegionSpec("cheek_l", (10, 10)), (Term("cheek", {"alpha": 1}),))
-    with pytest.raises(InputError, match=r"'bad'.*amplitude_mm"):
+def test15_errors_name_the_key_and_value(sphere_face):
+    region = RegionSpec(center="cheek_l", extents_mm=(10, 10))
+    with pytest.raises(ValidationError, match=r"unknown pattern 'wrinkle'.*cheek, dimple"):
+        Term(pattern="wrinkle")
+    with pytest.raises(ValidationError, match=r"(?s)params.alpha.*'deep'"):
+        Term(pattern="cheek", params={"alpha": "deep", "beta": 1})
+    with pytest.raises(ValidationError, match=r"gamma=-1"):
+        Term(pattern="eye_pouch", params={"alpha": 1, "beta": 1, "gamma": -1})
+    with pytest.raises(ValidationError, match=r"missing parameter.*beta"):
+        Term(pattern="cheek", params={"alpha": 1})
+    with pytest.raises(ValidationError, match=r"amplitude_mm"):
         layer("cheek", name="bad", amplitude_mm=-1.0)
+    with pytest.raises(ValidationError, match=r"(?s)amplitude_mm.*less than or equal to 10"):
+        layer("cheek", name="bad", amplitude_mm=1e9)  # a unit slip, not an expression
+    with pytest.raises(ValidationError, match=r"terms"):
+        Layer(name="bad", region=region, terms=())
     with pytest.raises(InputError, match=r"'tiny'.*region.*selects"):
         prepare(sphere_face, [layer("cheek", name="tiny", extents=(0.01, 0.01))])
     face = sphere_face

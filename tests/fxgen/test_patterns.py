@@ -9,6 +9,7 @@ import pytest
 
 from fxgen import patterns as P
 from fxgen.errors import InputError
+from fxgen.spec.expression import EYE_POUCH_GAMMA_MAX, FOREHEAD_ALPHA_MAX
 
 # Points with x > 0, where the printed formulas are defined literally.
 POINTS = [(0.3, 0.7, 0.5), (1.1, -0.4, 2.0), (0.05, 0.9, 0.0), (2.5, 1.5, 3.7)]
@@ -194,10 +195,10 @@ def test_frown_singular_denominator_raises():
 
 
 def test_forehead_alpha_range_and_overflow():
-    z = P.forehead(*dense_grid(), 0.3, alpha=P.FOREHEAD_ALPHA_MAX, beta=2.0)
+    z = P.forehead(*dense_grid(), 0.3, alpha=FOREHEAD_ALPHA_MAX, beta=2.0)
     assert np.all(np.isfinite(z))
     with pytest.raises(ValueError, match="alpha"):
-        P.forehead(0.1, 0.2, 0.0, alpha=P.FOREHEAD_ALPHA_MAX + 1, beta=1.0)
+        P.forehead(0.1, 0.2, 0.0, alpha=FOREHEAD_ALPHA_MAX + 1, beta=1.0)
 
 
 def test_eye_corner_overflow_raises_not_inf():

@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from _tear_faces import ellipsoid_head
 from fxgen.errors import InputError, MissingLandmarkError
-from fxgen.tears import shedding_tear, skin_wetness, tear_meshes, tear_path
+from fxgen.tears import shedding_tear, tear_path, tears_at
 from fxgen.meshops import vertex_normals
 from fxgen.proximity import SkinPatch
 from fxgen.tears.shedding import (
@@ -20,13 +20,13 @@ from fxgen.tears.shedding import (
     subdivision_edge,
     width_noise,
 )
-from fxgen.tears.spec import TearSpec, tear_from_dict
+from fxgen.spec.tear import DripTear, ShedTear, tear_from_dict
 
 #: Signed distances of shell vertices match their targets to this, mm (flat skin triangles,
 #: offsets along averaged vertex normals).
 SD_TOL = 2e-3
 
-SPEC = TearSpec(kind="shed", side="left", path_length_mm=30.0, roughness=0.08, seed=3)
+SPEC = ShedTear(kind="shed", side="left", path_length_mm=30.0, roughness=0.08, seed=3)
 TIMES = (0.0, 0.4, 0.8, 1.2)
 
 
@@ -312,17 +312,19 @@ def test09_wetness(head, frames):
     hw = half_width(SPEC, sigma, r.covered_length_mm)  # the outline's local half-width
     assert (dist < hw).sum() > 5 and np.all(w[dist < hw] == 1)
     assert np.all(w[dist > hw + SPEC.wet_fade_mm] == 0)
-    np.testing.assert_array_equal(skin_wetness(face, [SPEC], TIMES[1]), w)
-    assert not skin_wetness(face, [SPEC.model_copy(update={"timing": SPEC.timing.model_copy(update={"onset": 5.0})})], 1.0).any()
+    np.testing.assert_array_equal(tears_at(face, [SPEC], TIMES[1])[1], w)
+    later = SPEC.model_copy(update={"timing": SPEC.timing.model_copy(update={"onset": 5.0})})
+    meshes, wet = tears_at(face, [later], 1.0)
+    assert meshes == [] and not wet.any()
 
 
 def test10_user_path_and_entry_point(head):
     face, skin = head
-    spec = SPEC.model_copy(update={"path": ["eye_inner_corner_l", "nasolabial_l", (24.0, -35.0, 85.0)]})
+    spec = SPEC.model_copy(update={"path": ("eye_inner_corner_l", "nasolabial_l", (24.0, -35.0, 85.0),)})
     p = tear_path(face, spec)
     assert np.abs(skin.signed_distance(p.points)).max() < 1e-6  # snapped onto the skin
     assert np.all(np.diff(p.points[:, 1]) <= 1e-9)
-    out = tear_meshes(face, [spec, SPEC.model_copy(update={"timing": SPEC.timing.model_copy(update={"onset": 9.0})})], 0.5)
+    out, _ = tears_at(face, [spec, SPEC.model_copy(update={"timing": SPEC.timing.model_copy(update={"onset": 9.0})})], 0.5)
     assert [n for n, _ in out] == ["shed_left"] and out[0][1].is_watertight
 
 
@@ -333,16 +335,16 @@ def test11_bad_inputs(head):
     with pytest.raises(InputError, match="thickness_mm"):
         tear_from_dict({"kind": "shed", "thickness_mm": 2.5})
     with pytest.raises(InputError, match="uphill"):
-        tear_path(face, SPEC.model_copy(update={"path": ["nasolabial_l", "eye_inner_corner_l"]}))
+        tear_path(face, SPEC.model_copy(update={"path": ("nasolabial_l", "eye_inner_corner_l",)}))
     with pytest.raises(InputError, match="leaves the face"):
-        tear_path(face, SPEC.model_copy(update={"path": ["eye_inner_corner_l", (20.0, -10.0, 140.0)]}))
+        tear_path(face, SPEC.model_copy(update={"path": ("eye_inner_corner_l", (20.0, -10.0, 140.0),)}))
     with pytest.raises(InputError, match="leaves the face"):  # the chord cuts through the head
-        tear_path(face, SPEC.model_copy(update={"path": [(0.0, 100.0, 30.0), (0.0, -100.0, 30.0)]}))
+        tear_path(face, SPEC.model_copy(update={"path": ((0.0, 100.0, 30.0), (0.0, -100.0, 30.0),)}))
     bare = ellipsoid_head(6, drop=("nasolabial_l",))
     with pytest.raises(MissingLandmarkError, match="nasolabial_l"):
         shedding_tear(bare, SPEC, 0.5)
     with pytest.raises(InputError, match="kind"):
-        shedding_tear(face, TearSpec(kind="drip"), 0.5)
+        shedding_tear(face, DripTear(kind="drip"), 0.5)
 
 
 def test12_path_traced_once_on_the_rest_face_and_carried_with_the_skin(head, monkeypatch):
@@ -362,7 +364,7 @@ def test12_path_traced_once_on_the_rest_face_and_carried_with_the_skin(head, mon
     first = tear_path(moved, SPEC)  # asked for by a moved frame before the rest face
     for t in (0.4, 0.8):
         shedding_tear(moved, SPEC, t)
-        skin_wetness(moved, [SPEC], t)
+        tears_at(moved, [SPEC], t)
     other = moved.with_skin_vertices(v * 1.01)
     tear_path(other, SPEC)
     assert calls == [face] and other.rest_face is face

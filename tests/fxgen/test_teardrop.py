@@ -7,9 +7,9 @@ import pytest
 
 from _tear_faces import ellipsoid_head
 from fxgen.errors import InputError, MissingLandmarkError
-from fxgen.tears import drip_state, load_tear, place_teardrop, tear_meshes, teardrop
+from fxgen.spec.tear import DripTear, load_tear, tear_from_dict
+from fxgen.tears import drip_state, place_teardrop, tears_at, teardrop
 from fxgen.proximity import SkinPatch
-from fxgen.tears.spec import TearSpec, tear_from_dict
 from fxgen.tears.teardrop import GRAVITY_MM_S2
 
 ALPHA, BETA, LAM = 3.6, 4.0, 0.5
@@ -93,7 +93,7 @@ def test06_falls_freely_after_detaching(head):
         assert skin.signed_distance(m.vertices).min() > 0
     assert place_teardrop(face, spec, det + 1.0) is None  # fell out of the picture
     assert place_teardrop(face, spec.model_copy(update={"timing": spec.timing.model_copy(update={"onset": 1.0})}), 0.5) is None
-    names = [n for n, _ in tear_meshes(face, [spec, load_tear("drip_left")], 0.1)]
+    names = [n for n, _ in tears_at(face, [spec, load_tear("drip_left")], 0.1)[0]]
     assert names == ["drip_chin", "drip_left"]
 
 
@@ -116,7 +116,7 @@ def test08_spec_errors_name_the_key(tmp_path):
         load_tear(bad)
     with pytest.raises(InputError, match="unknown tear preset 'nope'.*drip_left"):
         load_tear("nope")
-    assert TearSpec(kind="drip").timing.t0 > 0  # a drip's default t0 makes the formula valid
+    assert DripTear(kind="drip").timing.t0 > 0  # a drip's default t0 makes the formula valid
 
 
 def test09_scenes_dir_override(tmp_path, monkeypatch):

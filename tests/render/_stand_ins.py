@@ -1,21 +1,56 @@
-"""Stand-in faces and tears for render tests: small, fast, and shaped like the real ones."""
+"""Stand-in faces and tears for render tests: small, fast, and shaped like the real ones, and
+the few steps every render test takes (a stimulus for a face given in code, its frame, one
+rendered image, a rendered pair read back)."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import trimesh
 
 from fxgen.face.model import Face
+from fxgen.face.synthetic import egg  # noqa: F401  (the stand-in head)
 
 #: Egg semi-axes (mm): the stand-in head.
 EGG_AXES = np.array([72.0, 108.0, 90.0])
 
 
-def egg(subdivisions: int = 5, tone: float = 0.3) -> Face:
-    """An ellipsoid skin, 144 x 216 x 180 mm, no parts."""
-    sph = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
-    skin = trimesh.Trimesh(sph.vertices * EGG_AXES, sph.faces, process=False)
-    return Face(skin, {"nose_tip": [0.0, 0.0, 90.0]}, skin_tone=tone, source="egg")
+def stimulus(face: Face, name: str | None = None, **spec):
+    """A resolved stimulus of ``face`` (given in code) with the stimulus-spec keys ``spec``."""
+    from fxgen.spec import StimulusSpec, resolve
+
+    return resolve(StimulusSpec(**spec), face_fingerprint=face.fingerprint(), name=name)
+
+
+def preview(face: Face, out, views=("frontal", "three_quarter"), resolution=(64, 64), spp=4):
+    """``fxgen preview`` of a face given in code: one stimulus per view, rendered to out."""
+    from cli.jobs import preview as run
+
+    stims = [stimulus(face, name=v, camera={"preset": v}, times=(1.0,),
+                      render={"preset": "preview", "resolution": list(resolution), "spp": spp})
+             for v in views]
+    return run(stims, out, face=face)
+
+
+def frame(stim, face, time=None):
+    """The stimulus's geometry at ``time`` (default its first)."""
+    from fxgen.frames import FrameSource
+
+    return FrameSource.for_stimulus(stim, face).at(stim.times[0] if time is None else time)
+
+
+def render_frame(stim, face, *, with_tear=True, wetness=None, seed=None):
+    """One image of the stimulus at its first time: (raw RGBA, the loaded scene)."""
+    from render.pair import Renderer, render_image
+    from render.scene import load_scene
+
+    fr = frame(stim, face)
+    if wetness is not None:
+        fr = replace(fr, wetness=np.full(len(fr.face.skin.vertices), wetness, np.float32))
+    sc = load_scene(Renderer(stim, pairs=False).scene_dict(fr, with_tear=with_tear))
+    settings = stim.settings if seed is None else stim.settings.model_copy(update={"seed": seed})
+    return render_image(sc, settings)[0], sc
 
 
 def egg_surface_point(x: float, y: float) -> np.ndarray:
@@ -76,11 +111,22 @@ CLOSE_CAMERA = {"preset": "frontal", "origin": [0.0, 0.0, 400.0], "target": [0.0
                 "fov_deg": 15.0}
 
 
-def read_pair(pair):
-    """A rendered pair's two EXRs: (RGBA with tear, RGBA without, channels with, channels
-    without, header with, header without)."""
-    from render import imageio
+def pair_files(result, k: int = 0):
+    """The EXR and PNG paths of pair ``k`` of a :class:`cli.jobs.StimulusResult`:
+    ((with exr, with png), (without exr, without png))."""
+    rows = {r["image_id"]: r for r in result.images}
+    folder = result.manifest.parent
+    p = result.pairs[k]
+    return tuple((folder / rows[p[key]]["exr"], folder / rows[p[key]]["png"])
+                 for key in ("with_image", "without_image"))
 
-    w, hw = imageio.read_exr(pair.with_tear.exr)
-    o, ho = imageio.read_exr(pair.without_tear.exr)
+
+def read_pair(result, k: int = 0):
+    """Pair ``k``'s two EXRs: (RGBA with tear, RGBA without, channels with, channels
+    without, header with, header without)."""
+    from outputs import images
+
+    (w_exr, _), (o_exr, _) = pair_files(result, k)
+    w, hw = images.read_exr(w_exr)
+    o, ho = images.read_exr(o_exr)
     return (np.stack([w[c] for c in "RGBA"], -1), np.stack([o[c] for c in "RGBA"], -1), w, o, hw, ho)

@@ -3,9 +3,9 @@
 import numpy as np
 import trimesh
 
-from _stand_ins import CLOSE_CAMERA, drop, egg
-from render.animate import render_animation
-from render.stimulus import FrameGeometry, StimulusSpec, resolve
+from _stand_ins import CLOSE_CAMERA, drop, egg, stimulus
+from cli.jobs import animate
+from fxgen.frames import Frame
 
 
 class GrowingDrop:
@@ -20,7 +20,7 @@ class GrowingDrop:
         r = 3.0 + 2.0 * t
         mesh = trimesh.creation.icosphere(2 if t < 0.5 else 3, radius=r)
         tear = trimesh.Trimesh(mesh.vertices + [0.0, 0.0, 91.5 + r], mesh.faces, process=False)
-        return FrameGeometry(t, face, [("drop", tear)], np.full(len(v), min(t, 1.0), np.float32))
+        return Frame(t, face, (("drop", tear),), np.full(len(v), min(t, 1.0), np.float32))
 
 
 def _drop_stimulus(tmp_path, size, spp):
@@ -28,9 +28,8 @@ def _drop_stimulus(tmp_path, size, spp):
     face = egg(4)
     drop_path = tmp_path / "d.ply"
     drop([0, 0, 95], 3.0).export(drop_path)
-    stim = resolve(StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": str(drop_path)},),
-                                camera=CLOSE_CAMERA, render={"resolution": [size, size], "spp": spp}),
-                   face=face)
+    stim = stimulus(face, tears=({"kind": "mesh", "name": "drop", "path": str(drop_path)},),
+                    camera=CLOSE_CAMERA, render={"resolution": [size, size], "spp": spp})
     return face, stim
 
 
@@ -40,7 +39,7 @@ def test01_inplace_frames_equal_rebuilt_frames_and_memory_stays_flat(tmp_path, v
     face, stim = _drop_stimulus(tmp_path, 32, 4)
     times = np.linspace(0.0, 1.0, 30)
     src = GrowingDrop(face)
-    live = render_animation(stim, tmp_path / "inplace", times=times, source=src)
+    live = animate(stim, tmp_path / "inplace", times=times, source=src)
     assert live.rebuilds == 1  # loaded once; the drop's vertex count changed in place
     assert live.gif.is_file() and len(iio.imread(live.gif, index=None)) == 30
     import imageio.v2 as iio2
@@ -51,8 +50,8 @@ def test01_inplace_frames_equal_rebuilt_frames_and_memory_stays_flat(tmp_path, v
     rss = [s.rss_mb for s in live.stats]
     assert rss[-1] - rss[5] < 40.0, rss
     picks = [0, 14, 15, 29]
-    again = render_animation(stim, tmp_path / "rebuild", times=times[picks], source=src,
-                             mode="rebuild", movie=False)
+    again = animate(stim, tmp_path / "rebuild", times=times[picks], source=src,
+                    mode="rebuild", movie_files=False)
     for k, i in enumerate(picks):
         a = iio.imread(live.frames[i])
         b = iio.imread(again.frames[k])
@@ -68,18 +67,15 @@ class SinkingDrop(GrowingDrop):
         geo = super().at(t)
         name, mesh = geo.tears[0]
         sunk = trimesh.Trimesh(mesh.vertices - [0.0, 0.0, 12.0 * t], mesh.faces, process=False)
-        return FrameGeometry(t, geo.face, [(name, sunk)], geo.wetness)
+        return Frame(t, geo.face, ((name, sunk),), geo.wetness)
 
 
-def test02_a_user_tear_is_checked_on_every_frame(tmp_path, variant):
+def test02_a_user_tear_is_checked_on_every_frame_and_a_failure_leaves_nothing(tmp_path, variant):
     import pytest
 
     from fxgen.errors import InputError
 
     face, stim = _drop_stimulus(tmp_path, 16, 1)
     with pytest.raises(InputError, match="tear 'drop' intersects the skin"):
-        render_animation(stim, tmp_path / "out", times=np.linspace(0.0, 1.0, 6),
-                         source=SinkingDrop(face), movie=True)
-    assert not (tmp_path / "out" / "animation.mp4").exists()  # nothing half-written
-    assert not list((tmp_path / "out").glob(".animation*"))
-    assert len(list((tmp_path / "out" / "frames").glob("*.png"))) >= 1  # frames before it stay
+        animate(stim, tmp_path / "out", times=np.linspace(0.0, 1.0, 6), source=SinkingDrop(face))
+    assert not (tmp_path / "out").exists()  # no frames, no half-written movie, no folder

@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, write_mesh
-from render import imageio
-from render.export import export_stimulus, render_with_cli
-from render.stimulus import StimulusSpec, render_stimulus, resolve
+from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, stimulus, write_mesh
+from cli.jobs import export_scene, render_stimulus
+from outputs import images
+from render.export import render_with_cli
 
 
 def _read_rgb(path):
@@ -21,19 +21,19 @@ def test01_exported_scene_loads_and_renders_like_fxgen(tmp_path, variant):
 
     face = egg(4)
     path = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "drop.ply")
-    spec = StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": path},), expressions=(),
-                        camera=CLOSE_CAMERA,
-                        render={"resolution": [64, 64], "spp": 16, "integrator": "path"})
-    stim = resolve(spec, face=face)
-    ours = render_stimulus(stim, tmp_path / "ours", pair=False).pairs[0].with_tear.exr
-    xml = export_stimulus(stim, tmp_path / "export")
+    stim = stimulus(face, tears=({"kind": "mesh", "name": "drop", "path": path},), expressions=(),
+                    camera=CLOSE_CAMERA,
+                    render={"resolution": [64, 64], "spp": 16, "integrator": "path"})
+    result = render_stimulus(stim, tmp_path / "ours", pair=False, face=face)
+    ours = result.manifest.parent / result.images[0]["exr"]
+    xml = export_scene(stim, tmp_path / "export", face=face)
     assert (tmp_path / "export" / "meshes" / "skin.ply").is_file()
     assert (tmp_path / "export" / "meshes" / "tear_drop.ply").is_file()
     loaded = mi.load_file(str(xml))
     assert {s.id() for s in loaded.shapes()} >= {"skin", "tear_drop"}
     cli_exr = tmp_path / "cli.exr"
     render_with_cli(xml, cli_exr, variant=variant)
-    a = np.stack([imageio.read_exr(ours)[0][c] for c in "RGB"], -1).astype(np.float64)
+    a = np.stack([images.read_exr(ours)[0][c] for c in "RGB"], -1).astype(np.float64)
     b = _read_rgb(cli_exr)
     assert a.shape == b.shape == (64, 64, 3)
     # Statistical agreement. Two independent renders of one scene differ by noise alone, so
@@ -51,10 +51,10 @@ def test01_exported_scene_loads_and_renders_like_fxgen(tmp_path, variant):
 def test_tearpath_is_exported_as_path_with_a_warning(tmp_path, variant, caplog):
     """The command line has no ``tearpath``: the XML names ``path``, and the user is told."""
     face = egg(4)
-    spec = StimulusSpec(camera=CLOSE_CAMERA, render={"resolution": [32, 32], "spp": 4,
-                                                     "integrator": "tearpath"})
+    stim = stimulus(face, camera=CLOSE_CAMERA, render={"resolution": [32, 32], "spp": 4,
+                                                       "integrator": "tearpath"})
     with caplog.at_level("WARNING"):
-        xml = export_stimulus(resolve(spec, face=face), tmp_path / "export")
+        xml = export_scene(stim, tmp_path / "export", face=face)
     text = xml.read_text()
     assert '<integrator type="path"' in text and "tearpath" not in text
     assert "tearpath" in caplog.text

@@ -3,22 +3,14 @@
 import numpy as np
 import pytest
 
-from _stand_ins import CLOSE_CAMERA, egg, film, write_mesh
+from _stand_ins import CLOSE_CAMERA, egg, film, render_frame, stimulus, write_mesh
+from fxgen.constants import LUMA_REC709
 from render import materials
-from render.stimulus import GeometrySource, StimulusSpec, render_image, resolve, stimulus_scene_dict
 from render.masks import primary_aovs, tear_shapes_of
-from render.scene import load_scene
+from render.pair import render_image
+from render.scene import build_shapes, load_scene, scene_dict, shape_specs
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-def _render(stim, with_tear=True, wetness=None):
-    geo = GeometrySource(stim).at(stim.spec.times[0])
-    if wetness is not None:
-        geo = type(geo)(geo.time, geo.face, geo.tears, np.full(len(geo.wetness), wetness, np.float32))
-    sc = load_scene(stimulus_scene_dict(stim, geo, with_tear=with_tear))
-    img, _ = render_image(sc, stim.settings)
-    return img, sc
+LUMA = np.array(LUMA_REC709)
 
 
 def test01_jensen_skin1_numbers_and_tone_scaling():
@@ -40,11 +32,11 @@ def test01_jensen_skin1_numbers_and_tone_scaling():
 def test02_subsurface_skin_renders_finite_and_differs_from_principled(variant):
     face = egg(4)
     render = {"resolution": [48, 48], "spp": 16}
-    prin = resolve(StimulusSpec(camera=CLOSE_CAMERA, render=render), face=face)
-    sub = resolve(StimulusSpec(camera=CLOSE_CAMERA, render=render, skin_model="subsurface"), face=face)
+    prin = stimulus(face, camera=CLOSE_CAMERA, render=render)
+    sub = stimulus(face, camera=CLOSE_CAMERA, render=render, skin_model="subsurface")
     assert sub.settings.integrator == "volpath" and sub.settings.max_depth >= 64
-    a, _ = _render(prin)
-    b, sc = _render(sub)
+    a, _ = render_frame(prin, face)
+    b, sc = render_frame(sub, face)
     assert np.all(np.isfinite(b))
     skin = next(s for s in sc.shapes() if s.id() == "skin")
     assert skin.interior_medium() is not None
@@ -58,12 +50,11 @@ def test02_subsurface_skin_renders_finite_and_differs_from_principled(variant):
 def _film_stats(face, tmp_path, top, bottom):
     path = write_mesh(film(face, [0.0, 0.0, 90.0], 15.0, top=top, bottom=bottom),
                       tmp_path / f"film_{top}_{bottom}.ply")
-    spec = StimulusSpec(tears=({"kind": "mesh", "name": "film", "path": path},),
-                        camera=dict(CLOSE_CAMERA, fov_deg=5.0),
-                        render={"resolution": [32, 32], "spp": 256})
-    stim = resolve(spec, face=face)
-    with_film, sc = _render(stim, with_tear=True)
-    without, _ = _render(stim, with_tear=False)
+    stim = stimulus(face, tears=({"kind": "mesh", "name": "film", "path": path},),
+                    camera=dict(CLOSE_CAMERA, fov_deg=5.0),
+                    render={"resolution": [32, 32], "spp": 256})
+    with_film, sc = render_frame(stim, face, with_tear=True)
+    without, _ = render_frame(stim, face, with_tear=False)
     cover = primary_aovs(sc, tear_shapes_of(sc)).tear_mask >= 1.0
     yw, yo = with_film[..., :3] @ LUMA, without[..., :3] @ LUMA
     return {"finite": bool(np.all(np.isfinite(with_film))), "covered": int(cover.sum()),
@@ -95,17 +86,11 @@ def test03_thin_film_on_skin_has_no_leaks_or_black_speckles(variant, tmp_path):
 
 def test04_wet_skin_is_darker_than_dry(variant):
     face = egg(4)
-    path_spec = StimulusSpec(camera=CLOSE_CAMERA, render={"resolution": [48, 48], "spp": 16})
-    stim = resolve(path_spec, face=face)
-    # Wetness 0 vs 1 everywhere through the wet-skin blend (a stimulus with tears uses it).
-    stim = type(stim)(stim.spec, stim.camera, stim.lights, stim.settings, ("x",), stim.base_dir,
-                      stim.source, stim.full, face)
-    from render.stimulus import FrameGeometry, frame_shape_specs
-    from render.scene import build_shapes, scene_dict
+    stim = stimulus(face, camera=CLOSE_CAMERA, render={"resolution": [48, 48], "spp": 16})
 
     def img(w):
-        g = FrameGeometry(0.0, face, [], np.full(len(face.skin.vertices), w, np.float32))
-        specs = frame_shape_specs(stim, g, with_tear=True)
+        # Wetness 0 vs 1 everywhere through the wet-skin blend (a stimulus with tears uses it).
+        specs = shape_specs(face, wetness=np.full(len(face.skin.vertices), w, np.float32), wet=True)
         assert specs[0].bsdf["type"] == "blendbsdf"
         sc = load_scene(scene_dict(stim.camera, stim.lights, stim.settings, build_shapes(specs)))
         return render_image(sc, stim.settings)[0]

@@ -3,19 +3,21 @@
 import pytest
 
 from fxgen.errors import InputError
-from render import presets, scene
+from fxgen.spec import scene as presets
+from fxgen.spec._base import load_model, preset_names
+from render import scene
 
 
-@pytest.mark.parametrize("kind", sorted(presets.KINDS))
+@pytest.mark.parametrize("kind", sorted(presets.PRESET_KINDS))
 def test01_every_shipped_preset_validates(kind):
-    names = presets.preset_names(kind)
+    names = preset_names(kind)
     assert names
     for name in names:
-        assert isinstance(presets.load_preset(kind, name), presets.KINDS[kind])
+        assert isinstance(presets.load_preset(kind, name), presets.PRESET_KINDS[kind])
 
 
 def test02_unknown_preset_lists_valid():
-    with pytest.raises(InputError, match="unknown cameras preset 'side'.*frontal.*three_quarter"):
+    with pytest.raises(InputError, match="unknown camera preset 'side'.*frontal.*three_quarter"):
         presets.load_preset("cameras", "side")
 
 
@@ -23,7 +25,7 @@ def test03_typo_key_names_file_and_key(tmp_path):
     bad = tmp_path / "cam.toml"
     bad.write_text("origin=[0,0,700]\ntarget=[0,0,0]\nfov_dg=20\n")
     with pytest.raises(InputError) as err:
-        presets.load_model(bad, presets.CameraPreset)
+        load_model(bad, presets.CameraPreset)
     text = str(err.value)
     assert str(bad) in text and "fov_dg" in text and "unknown key" in text and "fov_deg" in text
 
@@ -33,20 +35,20 @@ def test04_non_positive_resolution_and_spp_are_rejected(tmp_path):
         f = tmp_path / "r.toml"
         f.write_text(body + "\n")
         with pytest.raises(InputError, match=key):
-            presets.load_model(f, presets.RenderSettings)
+            load_model(f, presets.RenderSettings)
 
 
 def test05_broken_toml_names_file(tmp_path):
     f = tmp_path / "x.toml"
     f.write_text("resolution = [64,\n")
     with pytest.raises(InputError, match="x.toml: not valid TOML"):
-        presets.load_model(f, presets.RenderSettings)
+        load_model(f, presets.RenderSettings)
 
 
 def test06_scene_dicts_for_each_preset(variant):
     settings = presets.load_preset("render", "preview")
     rig = presets.load_preset("lights", "studio")
-    for name in presets.preset_names("cameras"):
+    for name in preset_names("cameras"):
         cam = presets.load_preset("cameras", name)
         d = scene.scene_dict(cam, rig, settings, {})
         assert d["sensor"]["fov"] == cam.fov_deg
@@ -73,10 +75,19 @@ def test07_rectangle_lights_face_their_target(variant):
         assert np.linalg.norm(m[:3, 0]) == pytest.approx(light.size_mm[0] / 2)
 
 
-def test08_missing_envmap_is_an_error(tmp_path, variant):
-    rig = presets.LightRig(environment=presets.Environment(kind="envmap", filename=str(tmp_path / "no.exr")))
-    with pytest.raises(InputError, match="no.exr does not exist"):
-        scene.light_dicts(rig)
+def test08_limits_are_checked_before_anything_is_allocated():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="more than 268435455"):
+        presets.RenderSettings(resolution=(100000, 100000))
+    with pytest.raises(ValidationError, match="less than or equal to 4294967295"):
+        presets.RenderSettings(spp=10**12, sampler="independent")
+    with pytest.raises(ValidationError, match="square sample count"):
+        presets.RenderSettings(spp=8)
+    gib = 2**30
+    with pytest.raises(InputError, match=r"render.resolution.*4096 x 4096.*18.8 GiB.*24.0 GiB"):
+        presets.check_film_memory(presets.RenderSettings(resolution=(4096, 4096)), memory=24 * gib)
+    presets.check_film_memory(presets.RenderSettings(resolution=(2048, 2048)), memory=24 * gib)
 
 
 def test09_emitters_load_in_declared_order_every_time(variant, egg_face):
@@ -86,6 +97,7 @@ def test09_emitters_load_in_declared_order_every_time(variant, egg_face):
     cam = presets.load_preset("cameras", "frontal")
     expected = [tuple(l.position) for l in rig.lights]
     for _ in range(20):
-        sc = scene.load_scene(scene.scene_dict(cam, rig, settings, scene.face_shapes(egg_face)))
+        shapes = scene.build_shapes(scene.shape_specs(egg_face))
+        sc = scene.load_scene(scene.scene_dict(cam, rig, settings, shapes))
         centres = [e.get_shape().bbox().center() for e in sc.emitters() if e.get_shape() is not None]
         assert [tuple(round(float(c[i]), 3) for i in range(3)) for c in centres] == expected

@@ -5,15 +5,17 @@ import pytest
 
 from _stand_ins import egg
 from fxgen.errors import InputError
-from render import presets, scene
+from fxgen.spec import scene as presets
+from fxgen.spec._base import preset_names
+from render import scene
 
 
 def test01_every_camera_light_render_preset_builds_a_scene_dict(variant):
     face = egg(2)
-    shapes = scene.face_shapes(face)
-    for cam_name in presets.preset_names("cameras"):
-        for rig_name in presets.preset_names("lights"):
-            for set_name in presets.preset_names("render"):
+    shapes = scene.build_shapes(scene.shape_specs(face))
+    for cam_name in preset_names("cameras"):
+        for rig_name in preset_names("lights"):
+            for set_name in preset_names("render"):
                 cam = presets.load_preset("cameras", cam_name)
                 rig = presets.load_preset("lights", rig_name)
                 cfg = presets.load_preset("render", set_name)
@@ -22,9 +24,9 @@ def test01_every_camera_light_render_preset_builds_a_scene_dict(variant):
                 assert d["sensor"]["film"]["width"] == cfg.resolution[0]
                 assert d["sensor"]["film"]["rfilter"]["type"] == cfg.rfilter
                 assert d["skin"] is shapes["skin"]
-    assert {"eye_closeup_l", "frontal", "three_quarter"} <= set(presets.preset_names("cameras"))
-    assert {"environment", "studio"} <= set(presets.preset_names("lights"))
-    assert {"stimulus", "subsurface", "draft"} <= set(presets.preset_names("render"))
+    assert {"eye_closeup_l", "frontal", "three_quarter"} <= set(preset_names("cameras"))
+    assert {"environment", "studio"} <= set(preset_names("lights"))
+    assert {"stimulus", "subsurface", "draft"} <= set(preset_names("render"))
 
 
 def test02_environment_rig_has_a_dome_and_a_sky_panel(variant):
@@ -33,24 +35,35 @@ def test02_environment_rig_has_a_dome_and_a_sky_panel(variant):
 
 
 def test03_a_real_exr_envmap_loads_and_lights_the_scene(tmp_path, variant):
-    from render import imageio
-    from render.stimulus import render_image
+    from outputs import images
+    from render.pair import render_image
+
+    from _stand_ins import stimulus
 
     h, w = 16, 32
     sky = np.zeros((h, w), np.float32)
     sky[: h // 2] = 2.0  # bright upper hemisphere
-    imageio.write_exr(tmp_path / "sky.exr", {"R": sky, "G": sky, "B": sky * 1.1})
-    rig = presets.LightRig(environment=presets.Environment(kind="envmap", filename="sky.exr", scale=1.5))
-    lights = scene.light_dicts(rig, base_dir=tmp_path)
+    images.write_exr(tmp_path / "sky.exr", {"R": sky, "G": sky, "B": sky * 1.1})
+    face = egg(2)
+    spec = {"camera": {"preset": "frontal"}, "render": {"resolution": [16, 16], "spp": 4},
+            "lights": {"lights": [], "environment": {"kind": "envmap", "filename": str(tmp_path / "sky.exr"),
+                                                     "scale": 1.5}}}
+    stim = stimulus(face, **spec)
+    assert stim.lights.environment.filename == str(tmp_path / "sky.exr")
+    lights = scene.light_dicts(stim.lights)
     assert lights["environment"]["filename"] == str(tmp_path / "sky.exr")
-    cfg = presets.RenderSettings(resolution=(16, 16), spp=4)
-    d = scene.scene_dict(presets.load_preset("cameras", "frontal"), rig, cfg,
-                         scene.face_shapes(egg(2)), base_dir=tmp_path)
-    img, _ = render_image(scene.load_scene(d), cfg)
+    d = scene.scene_dict(stim.camera, stim.lights, stim.settings,
+                         scene.build_shapes(scene.shape_specs(face)))
+    img, _ = render_image(scene.load_scene(d), stim.settings)
     assert np.all(np.isfinite(img)) and img[8, 8, :3].mean() > 0
-    with pytest.raises(InputError, match="nope.exr does not exist"):
-        scene.light_dicts(presets.LightRig(environment=presets.Environment(kind="envmap", filename="nope.exr")),
-                          base_dir=tmp_path)
+    # A missing map, and a PNG renamed .exr, are refused before anything renders.
+    spec["lights"]["environment"]["filename"] = str(tmp_path / "nope.exr")
+    with pytest.raises(InputError, match="lights.environment.filename.*nope.exr does not exist"):
+        stimulus(face, **spec)
+    images.write_png(tmp_path / "fake.exr", np.full((4, 4, 3), 0.5))
+    spec["lights"]["environment"]["filename"] = str(tmp_path / "fake.exr")
+    with pytest.raises(InputError, match="fake.exr is not an OpenEXR or Radiance HDR image"):
+        stimulus(face, **spec)
 
 
 def test04_shape_specs_wet_dry_subsurface_and_absorbing_tears(variant):

@@ -37,12 +37,13 @@ def test02_shape_specs_carry_the_albedo_attribute_for_a_landmarked_face():
 def test03_brows_and_lips_render_where_the_landmarks_put_them(variant, tmp_path):
     """Same face and seed with and without the maps: pixels get darker at the brow band and
     the lips, nowhere else by much."""
-    from render import imageio
-    from render.preview import render_preview
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _stand_ins import preview
+    from outputs import images
 
     def lum(face, out):
-        _, views = render_preview(face, out, views=("frontal",), resolution=(96, 96), spp=16)
-        c, _ = imageio.read_exr(views[0].exr)
+        views = preview(face, out, views=("frontal",), resolution=(96, 96), spp=16)
+        c, _ = images.read_exr(views[0]["exr"])
         return 0.2126 * c["R"] + 0.7152 * c["G"] + 0.0722 * c["B"]
 
     face = ellipsoid_head(5)

@@ -1,17 +1,16 @@
 """Stimulus specs and pairs: validation, stable ids, bit-exact pair invariance, EXR headers."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
 
-from _stand_ins import CLOSE_CAMERA, drop, drop_in_front, egg, film, read_pair, write_mesh
+from _stand_ins import CLOSE_CAMERA, drop, drop_in_front, egg, film, pair_files, read_pair, stimulus, write_mesh
+from cli.jobs import render_stimulus
 from fxgen.errors import InputError
-from render import imageio
-from render.stimulus import (
-    StimulusSpec, check_tears_outside_skin, load_stimulus, render_stimulus, resolve,
-)
+from fxgen.proximity import check_tears_outside_skin
+from fxgen.spec import load_stimulus
+from outputs import images
 
 SMALL = {"resolution": [64, 64], "spp": 16}
 
@@ -34,11 +33,10 @@ def spec_file(tmp_path, body: str):
 
 @pytest.fixture(scope="module")
 def pair(face, drop_file, variant, tmp_path_factory):
-    spec = StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": drop_file},),
-                        camera=CLOSE_CAMERA, render=SMALL, seed=7)
-    stim = resolve(spec, face=face)
+    stim = stimulus(face, tears=({"kind": "mesh", "name": "drop", "path": drop_file},),
+                    camera=CLOSE_CAMERA, render=SMALL, seed=7)
     out = tmp_path_factory.mktemp("pair")
-    result = render_stimulus(stim, out, pair=True)
+    result = render_stimulus(stim, out, pair=True, face=face)
     return stim, result
 
 
@@ -59,11 +57,20 @@ def test01_example_specs_load_and_ids_are_stable():
 
 @pytest.mark.parametrize("body, expected", [
     ("tims = [0.0]\n", r"stim.toml.*'tims'.*unknown key"),
-    ("[camera]\npreset = 'side'\n", r"stim.toml.*camera.preset.*unknown cameras preset 'side'.*eye_closeup_l.*frontal"),
+    ("[camera]\npreset = 'side'\n", r"stim.toml.*camera.preset.*unknown camera preset 'side'.*eye_closeup_l.*frontal"),
     ("[camera]\nfov_dg = 3\n", r"camera.fov_dg.*unknown key"),
     ("[render]\nspp = 0\n", r"render.spp"),
     ("[render]\nresolution = [0, 64]\n", r"render.resolution"),
     ("[render]\nspp = 8\n", r"render.spp.*square"),
+    ("[render]\nspp = 1e12\n", r"render.spp.*valid integer"),
+    ("[render]\nresolution = [100000, 100000]\n", r"render.resolution.*pixels is more than 268435455"),
+    ("seed = -1\n", r"key 'seed'.*greater than or equal to 0"),
+    ("[face]\nseed = -1\n", r"key 'face.seed'.*greater than or equal to 0"),
+    ("[face]\nparams = { nose_length = 99.0 }\n", r"face.params.*nose_length.*outside its valid range"),
+    ("times = [0.0, inf]\n", r"key 'times'.*finite"),
+    ("tears = [{ kind = 'drip', drop = { alpha = 1e9 } }]\n", r"tears\[0\].drop.alpha"),
+    ("tears = [{ kind = 'sob' }]\n", r"tears\[0\].*'sob'.*'drip', 'shed', 'mesh'"),
+    ("[face]\nmesh = 'missing.ply'\n", r"face.mesh.*missing.ply does not exist"),
     ("skin_model = 'marble'\n", r"skin_model"),
     ("tears = ['no_such_tear']\n", r"tears\[0\].*unknown tear preset 'no_such_tear'.*shed_left"),
     ("expressions = ['grin']\n", r"expressions\[0\].*grin"),
@@ -76,9 +83,10 @@ def test02_bad_specs_name_file_and_key(tmp_path, body, expected):
 
 
 def test03_unknown_variant_lists_valid(tmp_path, face, variant):
-    stim = load_stimulus(spec_file(tmp_path, "[render]\nvariant = 'llvm_rgb'\n"), face=face)
+    stim = stimulus(face, render={"variant": "llvm_rgb"})
     with pytest.raises(InputError, match="unknown variant 'llvm_rgb'.*llvm_ad_rgb"):
-        render_stimulus(stim, tmp_path / "out")
+        render_stimulus(stim, tmp_path / "out", face=face)
+    assert not (tmp_path / "out").exists()
 
 
 def test04_tear_inside_skin_is_an_error_naming_it(face):
@@ -93,13 +101,12 @@ def test04_tear_inside_skin_is_an_error_naming_it(face):
 
 def test05_pair_is_bit_identical_outside_the_difference_mask(pair):
     stim, result = pair
-    img_w, img_o, w, o, hw, ho = read_pair(result.pairs[0])
+    img_w, img_o, w, o, hw, ho = read_pair(result)
     diff = w["diff_mask"] > 0
-    assert np.array_equal(diff, o["diff_mask"] > 0)
+    assert "diff_mask" not in o and "tear_mask" not in o  # a without-tear image may serve pairs
     assert np.array_equal(img_w[~diff], img_o[~diff])  # to the bit
     assert np.array_equal(diff, np.any(img_w != img_o, axis=-1))
     tear = w["tear_mask"]
-    assert np.array_equal(tear, o["tear_mask"])
     # Inside the tear's footprint the images differ; the tear covers ~30 px of 4096.
     assert 10 < tear.sum() < 100 and np.all(diff[tear > 0.5])
     # The difference is small and around the tear (the drop, its shadows and what it bends):
@@ -113,21 +120,25 @@ def test05_pair_is_bit_identical_outside_the_difference_mask(pair):
     assert np.percentile(dist[diff], 90) < 20
     assert diff.mean() < 0.15
     # Both images share sampler, seed, spp.
-    for key in ("seed", "spp", "variant", "stimulus_id", "pair_id"):
+    for key in ("seed", "spp", "variant"):
         assert hw[key] == ho[key]
     assert hw["seed"] == "7" and hw["spp"] == "16"
-
-
-def test06_exr_channels_and_header_round_trip_the_spec(pair):
-    stim, result = pair
     p = result.pairs[0]
-    chans, header = imageio.read_exr(p.with_tear.exr)
+    assert hw["pair_id"] == p["pair_id"] == stim.pair_id(0.0)
+    assert p["tear_pixels"] == pytest.approx(float(tear.sum())) and p["differing_pixels"] == diff.sum()
+    assert p["max_abs_diff_outside_diff_mask"] == 0.0 and p["flip_mean_in_tear"] > p["flip_mean"] > 0
+
+
+def test06_exr_channels_header_names_and_manifest(pair):
+    stim, result = pair
+    (w_exr, w_png), (o_exr, o_png) = pair_files(result)
+    chans, header = images.read_exr(w_exr)
     assert {"R", "G", "B", "A", "tear_mask", "diff_mask", "depth.Z", "normal.X", "normal.Y",
             "normal.Z"} <= set(chans)
+    # The header holds everything that reached the renderer for this image: its key.
     spec = json.loads(header["fxgen_spec"])
-    assert spec["tear"] == "with" and spec["time"] == 0.0
-    del spec["tear"], spec["time"]
-    assert spec == json.loads(json.dumps(stim.full))
+    assert spec == json.loads(json.dumps(stim.image_key(0.0, True)))
+    assert header["image_id"] == stim.image_id(0.0, True) and header["tear"] == "with"
     import mitsuba as mi
     import fxgen
 
@@ -137,23 +148,39 @@ def test06_exr_channels_and_header_round_trip_the_spec(pair):
     z = chans["depth.Z"]
     assert np.all((z[a] > 295) & (z[a] < 345)) and abs(z[32, 32] - 310) < 1.5
     assert np.median(chans["normal.Z"][a]) > 0.9
-    assert p.with_tear.png.stat().st_size > 0
+    # Names a person can read, with the image id for uniqueness.
+    assert w_exr.name == f"stimulus_t0s_with_{stim.image_id(0.0, True)}.exr"
+    assert o_png.name == f"stimulus_without_{stim.image_id(0.0, False)}.png"
     manifest = json.loads(result.manifest.read_text())
-    assert manifest["stimulus_id"] == stim.id and manifest["pairs"][0]["pair_id"] == p.pair_id
+    assert result.manifest.name == f"stimulus_{stim.id}.json"
+    assert manifest["stimulus_id"] == stim.id and manifest["pairs"][0]["pair_id"] == stim.pair_id(0.0)
+    assert [r["image_id"] for r in manifest["images"]] == [stim.image_id(0.0, True), stim.image_id(0.0, False)]
+    assert all((result.manifest.parent / r[k]).is_file() for r in manifest["images"] for k in ("exr", "png"))
 
 
 def test07_same_spec_twice_gives_identical_exr_pixels(pair, face, drop_file, tmp_path):
     stim, result = pair
-    again = render_stimulus(resolve(stim.spec, face=face), tmp_path, pair=False)
+    again = render_stimulus(stim, tmp_path, pair=False, face=face)
     assert again.stimulus_id == result.stimulus_id
-    a, _ = imageio.read_exr(result.pairs[0].with_tear.exr)
-    b, _ = imageio.read_exr(again.pairs[0].with_tear.exr)
+    a, _ = images.read_exr(pair_files(result)[0][0])
+    b, _ = images.read_exr(tmp_path / again.images[0]["exr"])
     for c in ("R", "G", "B", "A", "tear_mask", "depth.Z"):
         assert np.array_equal(a[c], b[c]), c
 
 
+def test07b_a_without_tear_image_serves_every_time_it_does_not_change(face, drop_file, variant, tmp_path):
+    """A still face: the without-tear image is the same at every time, rendered and written once,
+    and every pair refers to it; the with-tear images differ by time only in their ids."""
+    stim = stimulus(face, tears=({"kind": "mesh", "name": "drop", "path": drop_file},),
+                    camera=CLOSE_CAMERA, render={"resolution": [32, 32], "spp": 4}, times=(0.0, 0.5, 1.0))
+    result = render_stimulus(stim, tmp_path, face=face)
+    without = {p["without_image"] for p in result.pairs}
+    assert len(without) == 1 and len(result.images) == 4
+    assert len(list(tmp_path.glob("*_without_*.exr"))) == 1
+
+
 def test08_cli_render_pair_and_bad_input_exit_codes(tmp_path, face, variant):
-    from fxgen.cli import main
+    from cli.main import main
 
     face.skin.export(tmp_path / "egg.ply")
     (tmp_path / "lm.json").write_text('{"units": "mm", "points": {"nose_tip": [0, 0, 90]}}')
@@ -168,11 +195,12 @@ def test08_cli_render_pair_and_bad_input_exit_codes(tmp_path, face, variant):
     )
     spec = spec_file(tmp_path, body)
     assert main(["render", str(spec), "--out", str(tmp_path / "out"), "--pair"]) == 0
-    assert len(list((tmp_path / "out").glob("*.exr"))) == 4
+    assert len(list((tmp_path / "out").glob("*.exr"))) == 3  # the still egg: one without-tear image
     assert main(["render", str(spec), "--out", str(tmp_path / "o2"), "--variant", "nope"]) == 2
     assert main(["render", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o3")]) == 2
     write_mesh(drop([0.0, 0.0, 86.0], 3.0), tmp_path / "drop.ply")  # now sunk in the skin
     assert main(["render", str(spec), "--out", str(tmp_path / "o4")]) == 2
+    assert not (tmp_path / "o2").exists() and not (tmp_path / "o4").exists()
 
 
 def test09_scalar_mask_fallback_matches_llvm(tmp_path, variant):
@@ -196,7 +224,7 @@ def test_skin_penetration_cropped_search_equals_whole_skin():
     """Searching only the skin near the points gives the whole-skin answer."""
     import trimesh
 
-    from render.stimulus import skin_penetration
+    from fxgen.proximity import penetration_depth as skin_penetration
 
     skin = trimesh.creation.icosphere(subdivisions=5, radius=90.0)
     rng = np.random.default_rng(0)
@@ -215,7 +243,7 @@ def test_skin_penetration_with_edges_equals_point_by_point():
     import trimesh
 
     from fxgen.face.model import Face
-    from render.stimulus import skin_penetration
+    from fxgen.proximity import penetration_depth as skin_penetration
 
     skin = trimesh.creation.icosphere(subdivisions=5, radius=90.0)
     cases = {"outside": 94.0, "straddling": 90.5, "sunk": 84.0}

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, write_mesh
+from cli.jobs import run_study
 from fxgen.errors import InputError
-from render.study import expand, load_study, run_study
+from fxgen.spec.study import expand, load_study
 
 
 def _study(tmp_path, face, extra=""):
@@ -59,19 +60,26 @@ def test01_grid_expands_to_every_combination(tmp_path, face):
 
 def test02_run_writes_pairs_manifests_and_exports(study_run):
     _, out, info = study_run
-    assert info["images"] == 4 and info["pairs"] == 2 and info["rendered"] == 2
+    # Two pairs share their without-tear image (the same still egg): three images in all.
+    assert info["images"] == 3 and info["pairs"] == 2 and info["rendered"] == 2
     manifest = json.loads((out / "manifest.json").read_text())
     rows = manifest["images"]
-    assert len(rows) == 4 and {r["tear"] for r in rows} == {"with", "without"}
+    assert len(rows) == 3 and sorted(r["tear"] for r in rows) == ["with", "with", "without"]
+    assert len({r["image_id"] for r in rows}) == 3
     for r in rows:  # every file is there and is what the manifest says
         assert _sha(out / "stimuli" / r["png"]) == r["png_sha256"]
         assert _sha(out / "stimuli" / r["exr"]) == r["exr_sha256"]
+        assert r["image_id"] in r["png"] and r["png"].startswith("average_neutral_")
+    without = next(r for r in rows if r["tear"] == "without")
+    assert "tear_pixels" not in without and without["tears"] == ""
     with open(out / "manifest.csv") as fh:
         assert [r["image_id"] for r in csv.DictReader(fh)] == [r["image_id"] for r in rows]
     with open(out / "pairs.csv") as fh:
         pairs = list(csv.DictReader(fh))
-    assert len(pairs) == 2
+    assert len(pairs) == 2 and len({p["without_image"] for p in pairs}) == 1
+    ids = {r["image_id"] for r in rows}
     for p in pairs:  # pairs are identical outside their difference mask, and differ at the tear
+        assert {p["with_image"], p["without_image"]} <= ids
         assert float(p["max_abs_diff_outside_diff_mask"]) == 0.0
         assert float(p["tear_pixels"]) > 1 and float(p["mean_abs_diff_in_tear"]) > 0
         # FLIP sees the difference, most of all where the tear is.
@@ -79,13 +87,16 @@ def test02_run_writes_pairs_manifests_and_exports(study_run):
     with open(out / "exports" / "psychopy_conditions.csv") as fh:
         cond = list(csv.DictReader(fh))
     assert len(cond) == 4 and all((out / c["image"]).is_file() for c in cond)
+    assert sorted(c["tear"] for c in cond) == ["with", "with", "without", "without"]
     js = json.loads((out / "exports" / "jspsych_timeline_variables.json").read_text())
-    assert [t["stimulus"] for t in js["timeline_variables"]] == js["preload"] == [c["image"] for c in cond]
+    assert [t["stimulus"] for t in js["timeline_variables"]] == [c["image"] for c in cond]
+    assert js["preload"] == sorted({c["image"] for c in cond})
     page = (out / "index.html").read_text()
     srcs = re.findall(r"src='([^']+)'", page)
     assert sorted(srcs) == sorted(c["image"] for c in cond) and all((out / s).is_file() for s in srcs)
     run = json.loads((out / "run.json").read_text())
-    assert run["images"] == 4 and run["variant"]
+    assert run["images"] == 3 and run["variant"]
+    assert len(list((out / ".fxgen" / "records").glob("*.json"))) == 2
 
 
 def test03_a_second_run_reuses_what_matches_and_redoes_what_does_not(study_run, face):
@@ -93,11 +104,30 @@ def test03_a_second_run_reuses_what_matches_and_redoes_what_does_not(study_run, 
     again = run_study(path, out, face=face)
     assert again["rendered"] == 0 and again["reused"] == 2
     rows = json.loads((out / "manifest.json").read_text())["images"]
-    victim = out / "stimuli" / rows[0]["png"]
+    victim_row = next(r for r in rows if r["tear"] == "with")
+    victim = out / "stimuli" / victim_row["png"]
     victim.write_bytes(b"not a png")
     third = run_study(path, out, face=face)
     assert third["rendered"] == 1 and third["reused"] == 1
-    assert _sha(victim) == rows[0]["png_sha256"]  # rendered again, to the same bits
+    assert _sha(victim) == victim_row["png_sha256"]  # rendered again, to the same bits
+
+
+def test03b_a_folder_belongs_to_one_study(study_run, face, tmp_path):
+    path, out, _ = study_run
+    other = tmp_path / "other.toml"
+    other.write_text(path.read_text().replace('name = "tiny"', 'name = "other"'))
+    before = sorted(p.name for p in (out / "stimuli").iterdir())
+    with pytest.raises(InputError, match=r"holds study 'tiny', not 'other'.*--replace"):
+        run_study(other, out, face=face)
+    assert sorted(p.name for p in (out / "stimuli").iterdir()) == before
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("my own file")
+    with pytest.raises(InputError, match="not empty and holds no fxgen study"):
+        run_study(path, tmp_path / "mine", face=face)
+    taken = run_study(other, tmp_path / "taken", face=face)
+    replaced = run_study(path, tmp_path / "taken", face=face, replace=True)
+    assert taken["rendered"] == replaced["rendered"] == 2
+    assert json.loads((tmp_path / "taken" / "manifest.json").read_text())["study"] == "tiny"
 
 
 @pytest.mark.parametrize("extra, expected", [

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, film, read_pair, write_mesh
+from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, film, read_pair, render_frame, stimulus, write_mesh
+from cli.jobs import render_stimulus
+from fxgen.constants import LUMA_REC709
 from render.masks import primary_aovs, tear_shapes_of
-from render.scene import load_scene
-from render.stimulus import GeometrySource, StimulusSpec, render_image, render_stimulus, resolve, stimulus_scene_dict
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
+LUMA = np.array(LUMA_REC709)
 
 
 @pytest.fixture(scope="module")
@@ -16,30 +16,20 @@ def face():
     return egg(5)
 
 
-def _render(stim, *, with_tear=True, seed=None):
-    geo = GeometrySource(stim).at(stim.spec.times[0])
-    sc = load_scene(stimulus_scene_dict(stim, geo, with_tear=with_tear))
-    settings = stim.settings if seed is None else stim.settings.model_copy(update={"seed": seed})
-    img, _ = render_image(sc, settings)
-    return img, sc
-
-
 def _film_stim(face, tmp_path, integrator, spp, resolution=32):
     path = write_mesh(film(face, [0.0, 0.0, 90.0], 15.0, top=0.2, bottom=0.05), tmp_path / "film.ply")
-    spec = StimulusSpec(tears=({"kind": "mesh", "name": "film", "path": path},),
-                        camera=dict(CLOSE_CAMERA, fov_deg=5.0),
-                        render={"resolution": [resolution] * 2, "spp": spp, "integrator": integrator})
-    return resolve(spec, face=face)
+    return stimulus(face, tears=({"kind": "mesh", "name": "film", "path": path},),
+                    camera=dict(CLOSE_CAMERA, fov_deg=5.0),
+                    render={"resolution": [resolution] * 2, "spp": spp, "integrator": integrator})
 
 
 def test01_without_water_it_renders_what_path_renders(face, variant):
     """No tear, no cornea: block means of the two integrators agree within 5 sigma."""
     out = {}
     for integrator in ("path", "tearpath"):
-        stim = resolve(StimulusSpec(camera=CLOSE_CAMERA, render={"resolution": [48, 48], "spp": 64,
-                                                                  "integrator": integrator}),
-                       face=face)
-        out[integrator] = _render(stim)[0][..., :3] @ LUMA
+        stim = stimulus(face, camera=CLOSE_CAMERA, render={"resolution": [48, 48], "spp": 64,
+                                                            "integrator": integrator})
+        out[integrator] = render_frame(stim, face)[0][..., :3] @ LUMA
     d = (out["path"] - out["tearpath"]).reshape(6, 8, 6, 8).transpose(0, 2, 1, 3).reshape(36, 64)
     sigma = d.std(axis=1) / np.sqrt(64) + 1e-6
     assert np.all(np.abs(d.mean(axis=1)) < 5 * sigma)
@@ -53,14 +43,14 @@ def test02_skin_under_a_film_far_less_noisy_and_as_bright(face, tmp_path, varian
     noise, mean = {}, {}
     for integrator in ("path", "tearpath"):
         stim = _film_stim(face, tmp_path, integrator, 36)
-        a, sc = _render(stim, seed=1)
-        b, _ = _render(stim, seed=2)
+        a, sc = render_frame(stim, face, seed=1)
+        b, _ = render_frame(stim, face, seed=2)
         cover = primary_aovs(sc, tear_shapes_of(sc)).tear_mask >= 1.0
         ya, yb = a[..., :3] @ LUMA, b[..., :3] @ LUMA
         noise[integrator] = float(np.std((ya - yb)[cover]) / np.sqrt(2))
         mean[integrator] = float(ya[cover].mean())
         assert cover.sum() > 600 and np.all(np.isfinite(a))
-    ref, sc = _render(_film_stim(face, tmp_path, "path", 1600))
+    ref, sc = render_frame(_film_stim(face, tmp_path, "path", 1600), face)
     cover = primary_aovs(sc, tear_shapes_of(sc)).tear_mask >= 1.0
     ref_mean = float((ref[..., :3] @ LUMA)[cover].mean())
     assert noise["tearpath"] < noise["path"] / 3, noise
@@ -69,10 +59,10 @@ def test02_skin_under_a_film_far_less_noisy_and_as_bright(face, tmp_path, varian
 
 def test03_pairs_stay_bit_identical_outside_the_difference_mask(face, tmp_path, variant):
     drop = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "drop.ply")
-    spec = StimulusSpec(tears=({"kind": "mesh", "name": "drop", "path": drop},), camera=CLOSE_CAMERA,
-                        render={"resolution": [64, 64], "spp": 16, "integrator": "tearpath"})
-    result = render_stimulus(resolve(spec, face=face), tmp_path / "pair", pair=True)
-    img_w, img_o, w, _, _, _ = read_pair(result.pairs[0])
+    stim = stimulus(face, tears=({"kind": "mesh", "name": "drop", "path": drop},), camera=CLOSE_CAMERA,
+                    render={"resolution": [64, 64], "spp": 16, "integrator": "tearpath"})
+    result = render_stimulus(stim, tmp_path / "pair", pair=True, face=face)
+    img_w, img_o, w, _, _, _ = read_pair(result)
     diff = w["diff_mask"] > 0
     assert np.array_equal(img_w[~diff], img_o[~diff])
     assert 0 < diff.mean() < 0.15 and np.all(diff[w["tear_mask"] > 0.5])

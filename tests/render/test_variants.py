@@ -85,7 +85,7 @@ def test09_real_llvm15_aborts_only_the_child_and_info_says_scalar():
     child = subprocess.run([sys.executable, "-c", variants._PROBE], env=env, capture_output=True)
     assert child.returncode != 0
     info = subprocess.run(
-        [sys.executable, "-m", "fxgen.cli", "info"], env=env, capture_output=True, text=True
+        [sys.executable, "-m", "cli", "info"], env=env, capture_output=True, text=True
     )
     assert info.returncode == 0, info.stderr
     assert "scalar_rgb" in info.stdout and "15.0" in info.stdout
