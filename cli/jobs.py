@@ -14,17 +14,18 @@ from __future__ import annotations
 
 import gc
 import json
+from collections import OrderedDict
 import logging
 import resource
 import time as _time
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from fxgen.errors import Interrupted
+from fxgen.errors import InputError, Interrupted
 from fxgen.fileio import staged_dir
 from fxgen.frames import FrameSource, build_face
 from fxgen.spec import stable_hash
@@ -56,6 +57,30 @@ log = logging.getLogger(__name__)
 TONE_MAPPING = "linear x 2^{ev}, over the background by alpha, clip [0,1], sRGB (IEC 61966-2-1)"
 
 
+def interrupted_by_user(err: BaseException) -> bool:
+    """Whether ``err`` is Ctrl-C, or an error raised because of it: a KeyboardInterrupt inside
+    ``mi.render`` (fxgen's integrator runs Python in drjit loops) comes back as a RuntimeError
+    whose chain of causes holds it."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
+
+
+@contextmanager
+def stop_on_ctrl_c(message):
+    """Turn Ctrl-C (however it surfaces) into :class:`Interrupted` with ``message()``."""
+    try:
+        yield
+    except (KeyboardInterrupt, RuntimeError) as err:
+        if interrupted_by_user(err):
+            raise Interrupted(message()) from None
+        raise
+
+
 def rss_mb() -> float:
     """This process's resident set size now, in MiB (Linux ``/proc/self/statm``)."""
     try:
@@ -66,20 +91,33 @@ def rss_mb() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+#: Faces built in this process, by their spec's record: a study's identities, a preview's
+#: views and the stimuli of a script share one face (and all it has computed once: its bound
+#: expression layers, tear paths, search trees). The newest few are kept.
+_FACES: "OrderedDict[str, object]" = OrderedDict()
+FACES_KEPT = 2
+
+
 class FaceCache:
-    """Faces built once per face spec in a run (a study's identities; a preview's views)."""
+    """The face of each stimulus: the one given in code, or the face its spec names, built once
+    per process (see :data:`FACES_KEPT`)."""
 
     def __init__(self, given=None):
         self.given = given
-        self._faces: dict[str, object] = {}
 
     def get(self, stim):
         if self.given is not None:
             return self.given
+        if stim.face_fingerprint is not None:
+            raise InputError(f"{stim.source}: the stimulus's face was given in code; pass it")
         key = stable_hash(stim.full["face"])
-        if key not in self._faces:
-            self._faces = {key: build_face(stim.face)}  # one identity at a time in memory
-        return self._faces[key]
+        if key in _FACES:
+            _FACES.move_to_end(key)
+        else:
+            while len(_FACES) >= FACES_KEPT:
+                _FACES.popitem(last=False)
+            _FACES[key] = build_face(stim.face)
+        return _FACES[key]
 
 
 # -- images of stimuli ------------------------------------------------------------------------
@@ -209,9 +247,11 @@ def render_stimulus(stim, out_dir, *, pair: bool = True, face=None, variant: str
     """
     out = check_output_folder(out_dir, what=what)
     renderer = Renderer(stim, variant=variant, pairs=pair)
-    source = FrameSource.for_stimulus(stim, face)
+    source = FrameSource.for_stimulus(stim, FaceCache(face).get(stim))
     done = 0
-    try:
+    message = (lambda: f"interrupted: {done} of {len(stim.times)} times complete; nothing was "
+                       "written, run again to render them")
+    with stop_on_ctrl_c(message):
         with staged_dir(out) as stage:
             written: dict = {}
 
@@ -229,9 +269,6 @@ def render_stimulus(stim, out_dir, *, pair: bool = True, face=None, variant: str
             }
             name = f"{slug(stim.name)}_{stim.id}.json"
             write_json(stage / name, manifest)
-    except KeyboardInterrupt:
-        raise Interrupted(f"interrupted: {done} of {len(stim.times)} times complete; nothing "
-                          "was written, run again to render them") from None
     return StimulusResult(stim.id, renderer.choice.variant, out / name,
                           [_public(r) for r in rows], pairs)
 
@@ -267,7 +304,12 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
     start = _time.perf_counter()
     without_cache: dict = {}
     last_face = None
-    try:
+
+    def message():
+        n = counts["rendered"] + counts["reused"]
+        return f"interrupted: {n} of {len(stimuli)} stimuli complete; run again to finish"
+
+    with stop_on_ctrl_c(message):
         for item in stimuli:
             stim, levels = item.stimulus, item.levels
             labels = {k: levels[k] for k in ("face_label", "expressions", "tears")}
@@ -296,10 +338,6 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
             pairs += [{**p, **labels} for p in stim_pairs]
             counts["rendered"] += 1
             log.info("stimulus %s rendered in %.1f s", stim.id, _time.perf_counter() - t0)
-    except KeyboardInterrupt:
-        n = counts["rendered"] + counts["reused"]
-        raise Interrupted(f"interrupted: {n} of {len(stimuli)} stimuli complete; run again to "
-                          "finish") from None
     for p in pairs:
         if p["tear_pixels"] == 0:
             log.warning("pair %s (%s; %s; %s; t = %g s): no tear is seen, the two images differ only "
@@ -398,11 +436,13 @@ def animate(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25
     fps = check_fps(fps)
     times = parse_times(stim.times if times is None else times)
     renderer = Renderer(stim, variant=variant, pairs=False)
-    source = source or FrameSource.for_stimulus(stim, face)
+    source = source or FrameSource.for_stimulus(stim, FaceCache(face).get(stim))
     live = AnimationScene(renderer, mode)
     res = AnimationResult(out)
     settings = stim.settings
-    try:
+    message = (lambda: f"interrupted: {len(res.stats)} of {len(times)} frames rendered; nothing "
+                       "was written, run again to render them")
+    with stop_on_ctrl_c(message):
         with staged_dir(out) as stage, ExitStack() as stack:
             # Memory stays flat however many frames: the MP4 is streamed as frames arrive and
             # the GIF is made afterwards from the frames on disk (kept in memory only without
@@ -478,9 +518,6 @@ def animate(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25
                 "fps": fps, "rebuilds": res.rebuilds, "spec": stim.full,
                 "frames": [{**asdict(s), "total_s": s.total_s, "mitsuba_s": s.mitsuba_s,
                             "harness_s": s.harness_s} for s in res.stats]})
-    except KeyboardInterrupt:
-        raise Interrupted(f"interrupted: {len(res.stats)} of {len(times)} frames rendered; nothing "
-                          "was written, run again to render them") from None
     return res
 
 
@@ -531,7 +568,7 @@ def export_scene(stim, out_dir, *, time: float | None = None, with_tear: bool = 
     out = check_output_folder(out_dir, what=what)
     renderer = Renderer(stim, variant=variant, pairs=False)
     t = stim.times[0] if time is None else float(time)
-    frame = FrameSource.for_stimulus(stim, face).at(t)
+    frame = FrameSource.for_stimulus(stim, FaceCache(face).get(stim)).at(t)
     frame.check_tears()
     files, copies = stimulus_scene_files(renderer, frame, with_tear=with_tear)
     with staged_dir(out) as stage:

@@ -533,7 +533,11 @@ def main(argv: list[str] | None = None) -> int:
     except Interrupted as err:
         err_console.print(escape(str(err)))
         return EXIT_INTERRUPTED
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, RuntimeError) as err:
+        from cli.jobs import interrupted_by_user
+
+        if not interrupted_by_user(err):
+            raise
         err_console.print("interrupted; nothing half-written was left")
         return EXIT_INTERRUPTED
     except FxgenError as err:

@@ -113,6 +113,7 @@ def test09_info_names_the_auto_variant(capsys):
     assert "auto variant" in out and "LLVM" in out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ext", [".ply", ".obj", ".glb"])
 def test10_face_export_loads_back_with_its_landmarks(tmp_path, ext, capsys):
     """`fxgen face --out` then load_face on the file and its landmarks: the same skin, in order."""

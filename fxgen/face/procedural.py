@@ -643,6 +643,8 @@ def _base_mesh(A, h=None, hf=None):
 #: Bumped whenever the construction changes (the head cache and image ids include it).
 GEOMETRY_VERSION = PROCEDURAL_GEOMETRY_VERSION
 
+#: Landmarks are snapped to the skin within this distance of where the anatomy puts them, mm.
+SNAP_PATCH_MM = 5.0
 #: Largest skin edge (mm) inside the :data:`FINE_REGIONS`.
 FINE_EDGE_MM = 0.5
 #: Spacing (mm) of the base marching-cubes grid away from the face.
@@ -833,10 +835,10 @@ def _eye_parts(A):
 
 def _build(vals):
     """Build (skin V, F, landmarks dict) for parameter values ``vals``."""
-    import trimesh
+    from scipy.spatial import cKDTree
 
     from fxgen.face.refine import refine
-    from fxgen.proximity import closest_points_on_surface
+    from fxgen.proximity import SurfaceIndex
 
     A = _anatomy(vals)
     V, F = _base_mesh(A, BASE_GRID_MM, FACE_GRID_MM)
@@ -867,8 +869,12 @@ def _build(vals):
             V[off] = _bisect_onto(A, V[off])
     lm = {}
     names = list(raw)
-    snapped, _, _ = closest_points_on_surface(trimesh.Trimesh(V, F, process=False),
-                                              np.array([raw[k] for k in names]))
+    points = np.array([raw[k] for k in names])
+    # The raw landmarks lie on the field's zero set, so within a hair of the mesh: only the skin
+    # within SNAP_PATCH_MM of them is searched (the same answer as the whole skin, far cheaper).
+    near, _ = cKDTree(points).query(V, distance_upper_bound=SNAP_PATCH_MM)
+    patch = SurfaceIndex(V, F, np.flatnonzero(np.isfinite(near)[F].any(axis=1)))
+    snapped = patch.closest(points)[0]
     for k, p in zip(names, snapped):
         lm[k] = p
     # the nose tip is the most forward skin point

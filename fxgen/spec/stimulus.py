@@ -61,9 +61,11 @@ class StimulusSpec(Model):
 
     description: str = ""
     face: FaceSpec = Field(default_factory=FaceSpec)
-    #: Expression preset names (``scenes/expressions``) or TOML files; their layers combine.
+    #: Expression preset names (``scenes/expressions``) or TOML files (relative to the spec's
+    #: folder); their layers combine.
     expressions: tuple[str, ...] = ()
-    #: Tear preset names (``scenes/tears``) or tear tables (``kind`` = drip, shed or mesh).
+    #: Tear preset names (``scenes/tears``), TOML files, or tear tables (``kind`` = drip, shed or
+    #: mesh).
     tears: tuple[str | dict[str, Any], ...] = ()
     times: tuple[Annotated[float, Field(strict=True, allow_inf_nan=True)], ...] = (0.0,)
     camera: dict[str, Any] = Field(default_factory=dict)
@@ -243,12 +245,20 @@ def _resolve_section(section: str, data: dict, where: str):
     return name, validate(type(base), merge(base.model_dump(), data), where, section)
 
 
+def _preset_or_file(entry: str, base_dir: Path):
+    """A preset name as it is; a file (``.toml`` or a path) relative to the spec's folder."""
+    if entry.endswith(".toml") or "/" in entry:
+        path = Path(entry)
+        return path if path.is_absolute() else Path(base_dir) / path
+    return entry
+
+
 def _tear(entry, i: int, where: str, base_dir: Path):
     """A typed tear from a preset name or a table, and its record for the full spec."""
     key = f"tears[{i}]"
     if isinstance(entry, str):
         try:
-            tear = load_tear(entry)
+            tear = load_tear(_preset_or_file(entry, base_dir))
         except InputError as err:
             raise InputError(f"{where}: key {key!r}: {err}") from None
         return tear, tear.model_dump(mode="json")
@@ -317,7 +327,7 @@ def resolve(spec: StimulusSpec, *, base_dir=None, source: str = "<inline>", name
     expressions = []
     for i, expr_name in enumerate(spec.expressions):
         try:
-            expressions.append(load_expression(expr_name))
+            expressions.append(load_expression(_preset_or_file(expr_name, base_dir)))
         except InputError as err:
             raise InputError(f"{source}: key 'expressions[{i}]': {err}") from None
     try:

@@ -9,7 +9,7 @@ import pytest
 
 from fxgen import patterns as P
 from fxgen.errors import InputError
-from fxgen.spec.expression import EYE_POUCH_GAMMA_MAX, FOREHEAD_ALPHA_MAX
+from fxgen.spec.expression import FOREHEAD_ALPHA_MAX
 
 # Points with x > 0, where the printed formulas are defined literally.
 POINTS = [(0.3, 0.7, 0.5), (1.1, -0.4, 2.0), (0.05, 0.9, 0.0), (2.5, 1.5, 3.7)]

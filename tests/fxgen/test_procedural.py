@@ -2,32 +2,13 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
 from fxgen.errors import InputError
 from fxgen.face import procedural as P
-from fxgen.face.model import LANDMARK_NAMES, Face
+from fxgen.face.model import LANDMARK_NAMES
 from fxgen.face.refine import unique_edges
-
-
-@pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("fxgen_cache")
-    old = os.environ.get("FXGEN_CACHE_DIR")
-    os.environ["FXGEN_CACHE_DIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("FXGEN_CACHE_DIR", None)
-    else:
-        os.environ["FXGEN_CACHE_DIR"] = old
-
-
-@pytest.fixture(scope="module")
-def head(cache_dir) -> Face:
-    return P.procedural_head()
 
 
 def _edges(mesh):
@@ -168,18 +149,35 @@ def _lm(vals):
     return A, P._raw_landmarks(A)
 
 
+def _ray_hits(A, origins, direction, length=200.0, step=0.25):
+    """Where each ray from ``origins`` (k, 3) along ``direction`` first enters the skin (the
+    field goes from + to -), refined by bisection, all rays at once; NaN rows for misses."""
+    o = np.asarray(origins, float)
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    t = np.arange(0.0, length, step)
+    f = P.head_sdf(A, (o[:, None, :] + t[None, :, None] * d).reshape(-1, 3)).reshape(len(o), len(t))
+    crossing = (f[:, :-1] > 0) & (f[:, 1:] <= 0)
+    hit = crossing.any(axis=1)
+    first = np.argmax(crossing, axis=1)
+    a, b = t[first], t[np.minimum(first + 1, len(t) - 1)]
+    for _ in range(40):
+        c = 0.5 * (a + b)
+        outside = P.head_sdf(A, o + c[:, None] * d) > 0
+        a, b = np.where(outside, c, a), np.where(outside, b, c)
+    out = o + (0.5 * (a + b))[:, None] * d
+    out[~hit] = np.nan
+    return out
+
+
 def _width_at(A, y, z_lo=10.0, z_hi=80.0):
     """Half width of the head at height ``y``, probed by rays from the side at every depth."""
-    best = 0.0
-    for z in np.arange(z_lo, z_hi, 2.0):
-        try:
-            p = P._ray_hit(A, (120.0, y, z), (-1.0, 0.0, 0.0), length=120.0, step=0.5)
-        except RuntimeError:
-            continue
-        best = max(best, p[0])
-    return best
+    z = np.arange(z_lo, z_hi, 2.0)
+    hits = _ray_hits(A, np.stack([np.full_like(z, 120.0), np.full_like(z, y), z], 1),
+                     (-1.0, 0.0, 0.0), length=120.0, step=0.5)
+    return float(np.nanmax(np.r_[hits[:, 0], 0.0]))
 
 
+@pytest.mark.slow
 def test_parameters_move_their_features(variants):
     lo, hi = (_lm(v) for v in variants["nose_length"])
     assert hi[0].nose_tip[1] < lo[0].nose_tip[1] - 5
@@ -210,40 +208,43 @@ def test_parameters_move_their_features(variants):
 
 def _width_at_x(A, y):
     """Half width of the nose at height ``y``: the largest |x| where a forward ray hits z > 75."""
-    best = 0.0
-    for x in np.arange(0.0, 30.0, 0.25):
-        p = P._ray_hit(A, (x, y, 200.0), (0.0, 0.0, -1.0))
-        if p[2] > A.nose_tip[2] - 22.0:
-            best = x
-    return best
+    x = np.arange(0.0, 30.0, 0.25)
+    hits = _ray_hits(A, np.stack([x, np.full_like(x, y), np.full_like(x, 200.0)], 1), (0.0, 0.0, -1.0))
+    assert not np.isnan(hits).any()
+    front = hits[:, 2] > A.nose_tip[2] - 22.0
+    return float(x[front].max()) if front.any() else 0.0
 
 
-def test_seeds(cache_dir):
-    a, _ = P._resolve(7, {})
-    b, _ = P._resolve(7, {})
+@pytest.mark.slow
+def test_seeds():
+    a, _ = P._resolve(3, {})
+    b, _ = P._resolve(3, {})
     c, _ = P._resolve(8, {})
     assert a == b and a != c
     for name, v in a.items():
         sp = P.SHAPE_PARAMETERS[name]
         assert sp.low <= v <= sp.high
     # explicit values win and do not disturb the other draws
-    d, _ = P._resolve(7, {"nose_length": 55.0})
+    d, _ = P._resolve(3, {"nose_length": 55.0})
     assert d["nose_length"] == 55.0
     assert {k: v for k, v in d.items() if k != "nose_length"} == {
         k: v for k, v in a.items() if k != "nose_length"
     }
-    f1 = P.procedural_head(7, cache=False)
-    f2 = P.procedural_head(7, cache=False)
-    assert np.array_equal(f1.skin.vertices, f2.skin.vertices)
-    assert np.array_equal(f1.skin.faces, f2.skin.faces)
-    assert f1.params["seed"] == 7 and f1.source == "procedural"
+    # A seeded head (built once per run; the examples share it and test_examples checks that a
+    # fresh build renders to the very bits it did before: the build is deterministic).
+    f1 = P.procedural_head(3)
+    assert f1.params["seed"] == 3 and f1.source == "procedural"
     assert set(P.SHAPE_PARAMETERS) <= set(f1.params)
     assert {k: f1.params[k] for k in a} == a
     assert 0.0 <= f1.skin_tone <= 1.0
-    # another seed gives another head (compared on a quick coarse mesh)
-    va, _ = P._base_mesh(P._anatomy(a), 3.0)
+    # the same seed meshes the same, another seed another head (on a quick coarse mesh)
+    va, fa = P._base_mesh(P._anatomy(a), 3.0)
+    vb, fb = P._base_mesh(P._anatomy(b), 3.0)
     vc, _ = P._base_mesh(P._anatomy(c), 3.0)
+    assert np.array_equal(va, vb) and np.array_equal(fa, fb)
     assert va.shape != vc.shape or not np.allclose(va, vc)
+    with pytest.raises(InputError, match="seed must be an integer from 0"):
+        P.procedural_head(-1)
 
 
 def test_defaults_and_params(head):
@@ -267,7 +268,7 @@ def test_defaults_and_params(head):
         ({"skin_tone": 1.5}, ["skin_tone", "1.5"]),
     ],
 )
-def test_bad_parameters_raise(kw, words, cache_dir):
+def test_bad_parameters_raise(kw, words):
     with pytest.raises(InputError) as ei:
         P.procedural_head(cache=False, **kw)
     msg = str(ei.value)
@@ -275,24 +276,38 @@ def test_bad_parameters_raise(kw, words, cache_dir):
         assert w in msg
 
 
-def test_cache_hit_and_corrupt_file(head, cache_dir):
-    files = list(cache_dir.glob("procedural_head_*.npz"))
-    assert len(files) == 1
+def test_cache_hit_and_corrupt_file(head, tmp_path, monkeypatch):
+    """Built once, then read from the cache (skin tone shares the entry); a corrupt file is
+    ignored and built again. The build itself is stood in for by the run's head (its own tests
+    are above): this checks the cache."""
+    monkeypatch.setenv("FXGEN_CACHE_DIR", str(tmp_path))
+    builds = []
+
+    def build(vals):
+        builds.append(vals)
+        return None, np.array(head.skin.vertices), np.array(head.skin.faces), dict(head.landmarks)
+
+    monkeypatch.setattr(P, "_build", build)
+    first = P.procedural_head()
+    files = list(tmp_path.glob("procedural_head_*.npz"))
+    assert len(builds) == 1 and len(files) == 1
     again = P.procedural_head()
-    assert np.array_equal(again.skin.vertices, head.skin.vertices)
-    assert np.array_equal(again.skin.faces, head.skin.faces)
+    assert len(builds) == 1  # read, not built
+    assert np.array_equal(again.skin.vertices, first.skin.vertices)
+    assert np.array_equal(again.skin.faces, first.skin.faces)
     for k in LANDMARK_NAMES:
-        assert np.array_equal(again.landmark(k), head.landmark(k))
+        assert np.array_equal(again.landmark(k), first.landmark(k))
     # skin tone does not change the geometry, so it shares the cache entry
     toned = P.procedural_head(skin_tone=0.8)
-    assert toned.skin_tone == 0.8
-    assert len(list(cache_dir.glob("procedural_head_*.npz"))) == 1
+    assert toned.skin_tone == 0.8 and len(builds) == 1
+    assert len(list(tmp_path.glob("procedural_head_*.npz"))) == 1
     # a corrupt file is ignored and rebuilt
     files[0].write_bytes(b"not an npz file")
     rebuilt = P.procedural_head()
+    assert len(builds) == 2
     assert np.array_equal(rebuilt.skin.vertices, head.skin.vertices)
     assert files[0].stat().st_size > 1000
-    assert not list(cache_dir.glob("*.tmp"))
+    assert not list(tmp_path.glob("*.tmp")) and not list(tmp_path.glob(".*"))
 
 
 def test_skin_vertices_on_the_zero_set(head):

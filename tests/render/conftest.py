@@ -5,14 +5,6 @@ from fxgen.face.model import Face, Part
 
 
 @pytest.fixture(scope="session")
-def variant():
-    """The variant `auto` picks here, set once for the render tests."""
-    from render.variants import use_variant
-
-    return use_variant("auto").variant
-
-
-@pytest.fixture(scope="session")
 def egg_face():
     """A small stand-in face: an egg-shaped skin and one cornea-like part."""
     skin = trimesh.creation.icosphere(subdivisions=4, radius=90.0)

@@ -5,7 +5,6 @@ import hashlib
 import json
 import re
 
-import numpy as np
 import pytest
 
 from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, write_mesh
