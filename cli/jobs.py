@@ -35,7 +35,6 @@ from outputs import images as image_files
 from outputs import movie
 from outputs.results import check_output_folder, image_stem, write_image, write_json
 from outputs.study import StudyFolder
-from render.masks import difference_mask
 from render.metrics import luminance, pair_metrics
 from render.pair import Image, Renderer
 from render.variants import versions
@@ -143,8 +142,8 @@ def _header(stim, renderer, image_id: str, time: float, with_tear: bool, nonfini
 
 
 def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool,
-           diff_mask=None) -> dict:
-    """Write one image into ``stage``; its manifest row."""
+           diff_mask=None) -> tuple[dict, np.ndarray]:
+    """Write one image into ``stage``: its manifest row and its display image's code values."""
     image_id = stim.image_id(time, with_tear)
     label = stim.image_label(time, with_tear)
     channels = {"depth.Z": img.depth, "normal.X": img.normal[..., 0],
@@ -169,12 +168,7 @@ def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool
         "integrator": s.integrator, "variant": renderer.choice.variant,
         "render_seconds": round(img.seconds, 3), "mean_luminance": float(luminance(rgba).mean()),
         "nonfinite_pixels": nonfinite,
-        "_display": written.display,
-    }
-
-
-def _public(row: dict) -> dict:
-    return {k: v for k, v in row.items() if not k.startswith("_")}
+    }, written.display
 
 
 def _render_times(stim, renderer, source, stage: Path, *, pair: bool, written: dict,
@@ -190,34 +184,30 @@ def _render_times(stim, renderer, source, stage: Path, *, pair: bool, written: d
         frame = source.at(t)
         frame.check_tears()
         with_id = stim.image_id(t, True)
-        img_w = renderer.render(frame, with_tear=True)
         if not pair:
             if with_id not in written:
-                written[with_id] = _write(stage, stim, renderer, img_w, t, True)
+                img_w = renderer.render(frame, with_tear=True)
+                written[with_id], _ = _write(stage, stim, renderer, img_w, t, True)
                 new_rows.append(written[with_id])
             if on_image:
                 on_image()
             continue
         without_id = stim.image_id(t, False)
-        img_o = without_cache.get(without_id)
-        if img_o is None:
-            img_o = renderer.render(frame, with_tear=False)
-            without_cache[without_id] = img_o
-        diff = difference_mask(img_w.pixels, img_o.pixels)
+        pair_images = renderer.pair(frame, without_tear=without_cache.get(without_id))
+        without_cache[without_id] = pair_images.without_tear
+        img_w, img_o, diff = pair_images.with_tear, pair_images.without_tear, pair_images.diff_mask
+        display = {}
         for image_id, img, with_tear in ((with_id, img_w, True), (without_id, img_o, False)):
-            if image_id not in written or "_display" not in written[image_id]:
-                if image_id in written:  # on disk from an earlier run: only its display image
-                    row = {**written[image_id], "_display": image_files.display_codes(
-                        img.rgba, background=stim.settings.background,
-                        exposure_ev=stim.settings.exposure_ev, bits=stim.settings.png_bits)}
-                    written[image_id] = row
-                else:
-                    written[image_id] = _write(stage, stim, renderer, img, t, with_tear,
-                                               diff if with_tear else None)
-                    new_rows.append(written[image_id])
-        row_w, row_o = written[with_id], written[without_id]
-        metrics = pair_metrics(img_w.rgba, img_o.rgba, img_w.tear_mask, diff,
-                               row_w["_display"], row_o["_display"], bits=stim.settings.png_bits)
+            if image_id in written:  # written already (by another pair, or an earlier run)
+                s = stim.settings
+                display[image_id] = image_files.display_codes(
+                    img.rgba, background=s.background, exposure_ev=s.exposure_ev, bits=s.png_bits)
+            else:
+                written[image_id], display[image_id] = _write(
+                    stage, stim, renderer, img, t, with_tear, diff if with_tear else None)
+                new_rows.append(written[image_id])
+        metrics = pair_metrics(img_w.rgba, img_o.rgba, img_w.tear_mask, diff, display[with_id],
+                               display[without_id], bits=stim.settings.png_bits)
         pairs.append({"pair_id": stim.pair_id(t), "stimulus_id": stim.id, "time": float(t),
                       "with_image": with_id, "without_image": without_id, **metrics})
         if on_image:
@@ -265,12 +255,11 @@ def render_stimulus(stim, out_dir, *, pair: bool = True, face=None, variant: str
                 "stimulus_id": stim.id, "name": stim.name, "source": stim.source,
                 "variant": renderer.choice.variant, "variant_reason": renderer.choice.reason,
                 **versions(), "spec": stim.full,
-                "images": [_public(r) for r in rows], "pairs": pairs,
+                "images": rows, "pairs": pairs,
             }
             name = f"{slug(stim.name)}_{stim.id}.json"
             write_json(stage / name, manifest)
-    return StimulusResult(stim.id, renderer.choice.variant, out / name,
-                          [_public(r) for r in rows], pairs)
+    return StimulusResult(stim.id, renderer.choice.variant, out / name, rows, pairs)
 
 
 # -- studies -------------------------------------------------------------------------------------
@@ -334,7 +323,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
             for row in rows:
                 _levels(row, stim, levels)
             folder.record({"stimulus_id": stim.id, "levels": levels,
-                           "images": [_public(images[i]) for i in stim_images], "pairs": stim_pairs})
+                           "images": [images[i] for i in stim_images], "pairs": stim_pairs})
             pairs += [{**p, **labels} for p in stim_pairs]
             counts["rendered"] += 1
             log.info("stimulus %s rendered in %.1f s", stim.id, _time.perf_counter() - t0)
@@ -343,7 +332,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
             log.warning("pair %s (%s; %s; %s; t = %g s): no tear is seen, the two images differ only "
                         "by the tear's shadow and light, if at all (not formed yet, or fallen away?)",
                         p["pair_id"], p["face_label"], p["expressions"], p["tears"], p["time"])
-    image_rows = [_public(r) for r in images.values()]
+    image_rows = list(images.values())
     run = {"variant": renderers[stimuli[0].index].choice.variant if stimuli else None,
            **versions(), **counts, "seconds": round(_time.perf_counter() - start, 2)}
     folder.write_summary(description=study.description, spec=study.model_dump(mode="json"),

@@ -79,16 +79,6 @@ def set_geometry(mesh, vertices, faces=None, normals=None) -> None:
     params.update()
 
 
-def scene_geometry_keys(params, shape_id: str) -> dict[str, str]:
-    """The ``mi.traverse(scene)`` keys of a mesh's geometry buffers, by buffer name."""
-    out = {}
-    for key in ("vertex_positions", "faces", "vertex_normals"):
-        full = f"{shape_id}.{key}"
-        if full in params:
-            out[key] = full
-    return out
-
-
 def set_scene_geometry(params, shape_id: str, vertices, faces=None, normals=None,
                        attributes=None, *, update: bool = True) -> None:
     """Write a mesh's new geometry through the *scene's* parameters (``mi.traverse(scene)``).

@@ -97,12 +97,6 @@ def gauss(x, y, z, c, s):
     )
 
 
-def rot_x(deg):
-    t = np.radians(deg)
-    c, s = np.cos(t), np.sin(t)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]], float)
-
-
 def rot_y(deg):
     t = np.radians(deg)
     c, s = np.cos(t), np.sin(t)
@@ -113,8 +107,3 @@ def rot_z(deg):
     t = np.radians(deg)
     c, s = np.cos(t), np.sin(t)
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], float)
-
-
-def smoothstep(e0, e1, x):
-    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
