@@ -11,13 +11,15 @@ New files get mode ``0o666 & ~umask`` (``0o644`` under the usual umask 022), as 
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["STAGING_PREFIX", "atomic_path", "file_mode", "remove_stale_staging", "staged_dir"]
+__all__ = ["STAGING_PREFIX", "atomic_path", "file_mode", "file_sha256", "remove_stale_staging",
+           "staged_dir"]
 
 #: Name prefix of staging folders (followed by the writing process's id).
 STAGING_PREFIX = ".fxgen-staging-"
@@ -121,3 +123,12 @@ def staged_dir(out_dir):
                     folder.rmdir()
                 except OSError:
                     break
+
+
+def file_sha256(path) -> str:
+    """SHA-256 of a file's bytes, in hex."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

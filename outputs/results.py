@@ -13,7 +13,6 @@ place when the command has finished, so nothing half-written is ever left in the
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 import os
@@ -24,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fxgen.errors import InputError
-from fxgen.fileio import atomic_path
+from fxgen.fileio import atomic_path, file_sha256
 from outputs import images
 
 __all__ = [
@@ -32,7 +31,6 @@ __all__ = [
     "check_output_folder",
     "csv_text",
     "image_stem",
-    "sha256_file",
     "write_image",
     "write_json",
     "write_text",
@@ -64,14 +62,6 @@ def image_stem(label: str, image_id: str) -> str:
     return f"{label}_{image_id}"
 
 
-def sha256_file(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 @dataclass(frozen=True, eq=False)
 class WrittenImage:
     """One image written: its file names (in the folder it was written to), their SHA-256, and
@@ -95,7 +85,7 @@ def write_image(folder, stem: str, rgba: np.ndarray, *, channels: dict, header: 
     exr = images.write_exr(folder / f"{stem}.exr", chans, header)
     codes = images.display_codes(rgba, background=background, exposure_ev=exposure_ev, bits=bits)
     png = images.write_encoded_png(folder / f"{stem}.png", codes)
-    return WrittenImage(exr.name, png.name, sha256_file(exr), sha256_file(png), codes)
+    return WrittenImage(exr.name, png.name, file_sha256(exr), file_sha256(png), codes)
 
 
 def csv_text(rows: list[dict]) -> str:

@@ -26,7 +26,8 @@ import platform
 import shutil
 
 from fxgen.errors import InputError
-from outputs.results import check_output_folder, csv_text, sha256_file, write_json, write_text
+from fxgen.fileio import file_sha256
+from outputs.results import check_output_folder, csv_text, write_json, write_text
 
 __all__ = ["StudyFolder"]
 
@@ -111,7 +112,7 @@ class StudyFolder:
         for image in record.get("images", ()):
             for kind in ("png", "exr"):
                 path = self.stimuli / image[kind]
-                if not path.is_file() or sha256_file(path) != image[f"{kind}_sha256"]:
+                if not path.is_file() or file_sha256(path) != image[f"{kind}_sha256"]:
                     return False
         return bool(record.get("images"))
 

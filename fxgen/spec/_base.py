@@ -155,14 +155,6 @@ def stable_hash(data: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def file_sha256(path) -> str:
-    """SHA-256 of a file's bytes, in hex."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
 
 def existing_file(base_dir: Path, text: str, key: str, where: str, what: str) -> Path:
     """The file a spec names (a relative path is from ``base_dir``), or an :class:`InputError`

@@ -14,7 +14,8 @@ from pydantic import Field, field_validator, model_validator
 
 from fxgen.constants import DEFAULT_SKIN_TONE
 from fxgen.errors import InputError
-from fxgen.spec._base import Model, Number, Seed, existing_file, file_sha256
+from fxgen.fileio import file_sha256
+from fxgen.spec._base import Model, Number, Seed, existing_file
 
 __all__ = [
     "FaceSpec",

@@ -24,8 +24,9 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator
 
 from fxgen.errors import InputError
+from fxgen.fileio import file_sha256
 from fxgen.spec._base import (
-    Color, Model, Seed, existing_file, file_sha256, merge, read_toml, stable_hash, validate,
+    Color, Model, Seed, existing_file, merge, read_toml, stable_hash, validate,
 )
 from fxgen.spec.expression import Expression, Layer, combine_layers, load_expression
 from fxgen.spec.face import FaceSpec, resolve_face
