@@ -2,8 +2,9 @@
 
 The tear mask is the fraction of a pixel in which a camera ray's *first* hit is a tear shape:
 ``n x n`` stratified sub-pixel positions per pixel (cell centres, no randomness), each traced
-with ``sensor.sample_ray`` + ``scene.ray_intersect``; the hit shape is compared against the
-tear shapes. In the JIT variants the comparison is on shape registry ids
+with ``sensor.sample_ray`` + ``scene.ray_intersect``, one cell of every pixel at a time (so the
+rays in memory are one a pixel, whatever ``n``); the hit shape is compared against the tear
+shapes. In the JIT variants the comparison is on shape registry ids
 (``dr.reinterpret_array(mi.UInt32, si.shape)`` against the same of ``mi.ShapePtr(tear)``), all
 rays at once; scalar variants trace ray by ray in Python (same answer, slower).
 
@@ -33,14 +34,12 @@ def _film_size(sensor) -> tuple[int, int]:
     return int(size[0]), int(size[1])
 
 
-def _positions(width: int, height: int, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Film positions in [0, 1]^2 of n x n cell centres per pixel, pixel-major (h, w, n*n)."""
-    sub = (np.arange(n) + 0.5) / n
-    sx, sy = np.meshgrid(sub, sub)  # (n, n)
+def _positions(width: int, height: int, n: int, k: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Film positions in [0, 1]^2 of cell ``k`` (row-major) of the n x n cells of every pixel,
+    its centre, pixel-major (h, w)."""
+    sx, sy = (k % n + 0.5) / n, (k // n + 0.5) / n
     px, py = np.meshgrid(np.arange(width), np.arange(height))  # (h, w)
-    x = (px[..., None] + sx.ravel()[None, None, :]) / width
-    y = (py[..., None] + sy.ravel()[None, None, :]) / height
-    return x.ravel(), y.ravel()
+    return ((px + sx) / width).ravel(), ((py + sy) / height).ravel()
 
 
 def _camera(sensor) -> tuple[np.ndarray, np.ndarray]:
@@ -118,9 +117,11 @@ def tear_coverage(scene, tear_shapes=None, *, subpixels: int = 4) -> np.ndarray:
     if not tear_shapes:
         return np.zeros((height, width), np.float32)
     n = int(subpixels)
-    x, y = _positions(width, height, n)
-    is_tear = _trace(scene, sensor, x, y, tear_shapes)[0]
-    return is_tear.reshape(height, width, n * n).mean(axis=-1).astype(np.float32)
+    hits = np.zeros(width * height, np.int32)
+    for k in range(n * n):  # one cell of every pixel at a time: a pixel's worth of rays in memory
+        x, y = _positions(width, height, n, k)
+        hits += _trace(scene, sensor, x, y, tear_shapes)[0]
+    return (hits / (n * n)).reshape(height, width).astype(np.float32)
 
 
 def primary_aovs(scene, tear_shapes=None, *, subpixels: int = 4) -> PrimaryAovs:

@@ -82,7 +82,7 @@ def _up_for(position, target) -> tuple[float, float, float]:
 
 @dataclass(frozen=True, eq=False)
 class ShapeSpec:
-    """One mesh of a scene, as plain data: what :func:`face_shapes` builds and export writes.
+    """One mesh of a scene, as plain data: what :func:`shape_specs` makes and export writes.
 
     Attributes
     ----------

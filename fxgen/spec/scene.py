@@ -3,8 +3,8 @@ and ``scenes/render``, read into frozen, validated models.
 
 Limits are checked here, before anything is allocated: a film of more than :data:`MAX_PIXELS`
 pixels or more than :data:`MAX_SPP` samples per pixel is refused (Mitsuba counts samples and
-indexes rays with 32-bit integers), and :func:`check_film_memory` refuses a film the machine has
-no memory for.
+indexes pixels with 32-bit integers), and :func:`check_film_memory` refuses a film the machine
+has no memory for.
 """
 
 from __future__ import annotations
@@ -33,14 +33,18 @@ __all__ = [
 
 #: Stratified sub-pixel positions per pixel side of the tear-mask pass.
 MASK_SUBPIXELS = 4
-#: Most pixels a film may have: the tear-mask pass traces MASK_SUBPIXELS^2 rays per pixel in one
-#: wavefront, and Mitsuba's wavefront index is a 32-bit integer.
-MAX_PIXELS = (2**32 - 1) // MASK_SUBPIXELS**2
+#: Most pixels a film may have: Mitsuba indexes a film's pixels, and the rays of a pass, with
+#: 32-bit integers (larger sample counts it splits into passes itself).
+MAX_PIXELS = 2**32 - 1
 #: Most samples per pixel: Mitsuba's sample count is a 32-bit integer.
 MAX_SPP = 2**32 - 1
-#: Bytes of memory a rendered pixel needs at the peak (the film, the image, its masks, depth and
-#: normals, and the tear-mask pass's 16 rays per pixel), measured at 1024 x 1024 with rounding up.
-BYTES_PER_PIXEL = 1200
+#: Bytes of memory a rendered pixel needs at the peak (the film, the image, the rays of one pass,
+#: the masks, depth and normals, the files' buffers): 330 measured between 1024 x 1024 and
+#: 2048 x 2048 on the procedural head, rounded up.
+BYTES_PER_PIXEL = 400
+#: The share of the machine's memory one render may take (the rest is the head's meshes, the
+#: scene, the operating system).
+MEMORY_SHARE = 0.8
 
 PositiveInt = Annotated[int, Field(strict=True, gt=0)]
 
@@ -127,10 +131,8 @@ class RenderSettings(Model):
     def _pixels(cls, v: tuple[int, int]) -> tuple[int, int]:
         w, h = v
         if w * h > MAX_PIXELS:
-            raise ValueError(
-                f"{w} x {h} = {w * h} pixels is more than {MAX_PIXELS} (the tear mask traces "
-                f"{MASK_SUBPIXELS ** 2} rays a pixel, and Mitsuba indexes rays with 32-bit "
-                "integers)")
+            raise ValueError(f"{w} x {h} = {w * h} pixels is more than {MAX_PIXELS} (Mitsuba indexes "
+                             "a film's pixels with 32-bit integers)")
         return v
 
     @field_validator("spp")
@@ -158,17 +160,17 @@ def check_film_memory(settings: RenderSettings, where: str = "", *, memory: int 
     """:class:`InputError` (key ``render.resolution``) for a film the machine cannot hold.
 
     Rendering needs about :data:`BYTES_PER_PIXEL` bytes a pixel at its peak; a film that needs
-    more than half the machine's memory (``memory`` bytes; default: this machine's) is refused
-    before anything is allocated.
+    more than :data:`MEMORY_SHARE` of the machine's memory (``memory`` bytes; default: this
+    machine's) is refused before anything is allocated.
     """
     memory = _machine_memory() if memory is None else memory
     need = settings.pixels * BYTES_PER_PIXEL
-    if memory is not None and need > memory // 2:
+    if memory is not None and need > MEMORY_SHARE * memory:
         w, h = settings.resolution
         prefix = f"{where}: " if where else ""
         raise InputError(
             f"{prefix}key 'render.resolution': a {w} x {h} film needs about {need / 2**30:.1f} GiB "
-            f"to render, more than half of this machine's {memory / 2**30:.1f} GiB")
+            f"to render, more than {MEMORY_SHARE:.0%} of this machine's {memory / 2**30:.1f} GiB")
 
 
 #: Preset kind (folder under scenes/) -> the model it holds.

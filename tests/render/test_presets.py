@@ -78,16 +78,16 @@ def test07_rectangle_lights_face_their_target(variant):
 def test08_limits_are_checked_before_anything_is_allocated():
     from pydantic import ValidationError
 
-    with pytest.raises(ValidationError, match="more than 268435455"):
+    with pytest.raises(ValidationError, match="more than 4294967295"):
         presets.RenderSettings(resolution=(100000, 100000))
     with pytest.raises(ValidationError, match="less than or equal to 4294967295"):
         presets.RenderSettings(spp=10**12, sampler="independent")
     with pytest.raises(ValidationError, match="square sample count"):
         presets.RenderSettings(spp=8)
     gib = 2**30
-    with pytest.raises(InputError, match=r"render.resolution.*4096 x 4096.*18.8 GiB.*24.0 GiB"):
-        presets.check_film_memory(presets.RenderSettings(resolution=(4096, 4096)), memory=24 * gib)
-    presets.check_film_memory(presets.RenderSettings(resolution=(2048, 2048)), memory=24 * gib)
+    with pytest.raises(InputError, match=r"render.resolution.*8192 x 8192.*25.0 GiB.*80% of.*24.0 GiB"):
+        presets.check_film_memory(presets.RenderSettings(resolution=(8192, 8192)), memory=24 * gib)
+    presets.check_film_memory(presets.RenderSettings(resolution=(4096, 4096)), memory=24 * gib)
 
 
 def test09_emitters_load_in_declared_order_every_time(variant, egg_face):

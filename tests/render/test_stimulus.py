@@ -63,7 +63,7 @@ def test01_example_specs_load_and_ids_are_stable():
     ("[render]\nresolution = [0, 64]\n", r"render.resolution"),
     ("[render]\nspp = 8\n", r"render.spp.*square"),
     ("[render]\nspp = 1e12\n", r"render.spp.*valid integer"),
-    ("[render]\nresolution = [100000, 100000]\n", r"render.resolution.*pixels is more than 268435455"),
+    ("[render]\nresolution = [100000, 100000]\n", r"render.resolution.*pixels is more than 4294967295"),
     ("seed = -1\n", r"key 'seed'.*greater than or equal to 0"),
     ("[face]\nseed = -1\n", r"key 'face.seed'.*greater than or equal to 0"),
     ("[face]\nparams = { nose_length = 99.0 }\n", r"face.params.*nose_length.*outside its valid range"),
