@@ -247,7 +247,7 @@ def render_report(data: dict, out_dir: Path) -> tuple[Path, Path]:
 
 
 def _print_render(data: dict) -> None:
-    from cli.main import console
+    from rich.console import Console
     from rich.table import Table
 
     table = Table(title=f"render benchmark ({data['variant']}, {data['machine']['cpus']} cores)")
@@ -263,7 +263,7 @@ def _print_render(data: dict) -> None:
                       "-" if cli else f"{r['s_harness']:.4f}",
                       "-" if cli else f"{r['overhead_pct']:.1f}%",
                       f"{r['first_frame_s']:.2f}")
-    console().print(table)
+    Console(width=160, highlight=False).print(table)
 
 
 # -- memory ----------------------------------------------------------------------------------------
@@ -414,9 +414,9 @@ def _fmt(row, key, spec):
 
 def deform_bench(out_dir: Path) -> list[dict]:
     """The deformation benchmark; ``deform.md`` and ``deform.json`` in ``out_dir``."""
+    from rich.console import Console
     from rich.table import Table
 
-    from cli.main import console
     from fxgen.spec import load_expression
 
     surprise, sad = load_expression("surprise"), load_expression("sad")
@@ -434,7 +434,7 @@ def deform_bench(out_dir: Path) -> list[dict]:
         table.add_column(head, justify="left" if head == "case" else "right")
     for r in rows:
         table.add_row(*[_fmt(r, k, s) for _, k, s in _DEFORM_COLUMNS])
-    console().print(table)
+    Console(width=220, highlight=False).print(table)
     lines = ["# Deformation benchmark", "",
              f"Machine: {machine['platform']}, {machine['cpus']} CPUs, Python "
              f"{machine['python']}, NumPy {machine['numpy']}.", "",

@@ -298,7 +298,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
         n = counts["rendered"] + counts["reused"]
         return f"interrupted: {n} of {len(stimuli)} stimuli complete; run again to finish"
 
-    with stop_on_ctrl_c(message):
+    with stop_on_ctrl_c(message), _abandon_on_failure(folder):
         for item in stimuli:
             stim, levels = item.stimulus, item.levels
             labels = {k: levels[k] for k in ("face_label", "expressions", "tears")}
@@ -339,6 +339,15 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
                          images=image_rows, pairs=pairs, run=run)
     return {"study": study.name, "out": str(out), "images": len(image_rows), "pairs": len(pairs),
             "stimuli": len(stimuli), **counts, "seconds": run["seconds"]}
+
+
+@contextmanager
+def _abandon_on_failure(folder):
+    try:
+        yield
+    except BaseException:
+        folder.abandon()
+        raise
 
 
 def _levels(row: dict, stim, levels: dict) -> None:

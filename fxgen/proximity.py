@@ -54,6 +54,16 @@ def crop_faces(vertices: np.ndarray, faces: np.ndarray, lo, hi) -> np.ndarray:
     return np.flatnonzero(inside[faces].any(axis=1))
 
 
+def _radii(triangles: np.ndarray, centroids: np.ndarray) -> np.ndarray:
+    """(m,) each triangle's largest corner distance from its centroid: the same numbers as
+    ``np.linalg.norm(triangles - centroids[:, None], axis=2).max(axis=1)`` (sums of squares in
+    the same order; the square root is monotonic), without its temporaries."""
+    d = triangles - centroids[:, None]
+    d *= d
+    s = d[:, :, 0] + d[:, :, 1] + d[:, :, 2]
+    return np.sqrt(s.max(axis=1))
+
+
 class SurfaceIndex:
     """KD-trees over some triangles of a mesh, for exact closest-point queries.
 
@@ -86,8 +96,10 @@ class SurfaceIndex:
             raise InputError("the skin has no triangles near the requested feature")
         self.triangles = self.vertices[self.faces]
         self.centroids = self.triangles.mean(axis=1)
-        self.radii = np.linalg.norm(self.triangles - self.centroids[:, None], axis=2).max(axis=1)
-        self.used = np.unique(self.faces)
+        self.radii = _radii(self.triangles, self.centroids)
+        used = np.zeros(len(self.vertices), dtype=bool)
+        used[self.faces.ravel()] = True
+        self.used = np.flatnonzero(used)  # sorted, unique: the vertices the faces use
         self._vertex_tree = cKDTree(self.vertices[self.used])
         self.eps = 1e-9 * max(1.0, float(np.abs(self.vertices[self.used]).max()))
         size_class = np.floor(np.log2(np.maximum(self.radii, 1e-12))).astype(np.int64)

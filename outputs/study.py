@@ -53,6 +53,7 @@ class StudyFolder:
 
     def __init__(self, path, study: str, *, replace: bool = False, what: str = "study folder"):
         self.path = check_output_folder(path, what=what)
+        self.new = not self.path.exists()
         self.study = study
         self.what = what
         self.stimuli = self.path / "stimuli"
@@ -69,7 +70,10 @@ class StudyFolder:
             raise InputError(
                 f"{what} {self.path} is not empty and holds no fxgen study: choose an empty or "
                 "new folder (fxgen will not mix a study with other files)")
-        self._replace = replace and owner is not None and owner != study
+        # A folder an earlier fxgen wrote (a manifest, no marker) holds images under names and
+        # ids this one does not use: its files are replaced too.
+        earlier = owner is not None and not (self.state / "study.json").is_file()
+        self._replace = (replace and owner is not None and owner != study) or earlier
 
     def owner(self) -> str | None:
         """The name of the study that owns the folder (its marker, or the manifest an earlier
@@ -87,6 +91,12 @@ class StudyFolder:
             self._remove_owned()
         self.records.mkdir(parents=True, exist_ok=True)
         write_json(self.state / "study.json", {"study": self.study})
+
+    def abandon(self) -> None:
+        """After a run that failed before finishing any stimulus: remove the folder again if
+        this run made it (so a failed first run leaves nothing)."""
+        if self.new and not self.completed():
+            shutil.rmtree(self.path, ignore_errors=True)
 
     def _remove_owned(self) -> None:
         for name in ("manifest.json", "manifest.csv", "pairs.csv", "index.html", "run.json"):

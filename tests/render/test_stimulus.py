@@ -203,16 +203,16 @@ def test08_cli_render_pair_and_bad_input_exit_codes(tmp_path, face, variant):
     assert not (tmp_path / "o2").exists() and not (tmp_path / "o4").exists()
 
 
-def test09_scalar_mask_fallback_matches_llvm(tmp_path, variant):
+def test09_scalar_mask_fallback_matches_llvm(tmp_path, variant, scalar_variant):
     """The tear mask, depth and normals come out alike from the scalar ray-by-ray fallback."""
     import subprocess
     import sys
     from pathlib import Path
 
     probe = Path(__file__).with_name("_mask_probe.py")
-    for v in ("scalar_rgb", variant):
+    for v in (scalar_variant, variant):
         subprocess.run([sys.executable, str(probe), v, str(tmp_path)], check=True, timeout=300)
-    s = np.load(tmp_path / "scalar_rgb.npz")
+    s = np.load(tmp_path / f"{scalar_variant}.npz")
     j = np.load(tmp_path / f"{variant}.npz")
     assert s["mask"].sum() > 2
     assert np.abs(s["mask"] - j["mask"]).sum() <= 0.5  # at most two sub-pixel rays disagree

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fxgen.errors import InputError
@@ -89,3 +90,24 @@ def test09_real_llvm15_aborts_only_the_child_and_info_says_scalar():
     )
     assert info.returncode == 0, info.stderr
     assert "scalar_rgb" in info.stdout and "15.0" in info.stdout
+
+
+def test10_each_cpu_variant_renders_a_pair(any_variant, tmp_path):
+    """A tiny pair in each CPU variant (scalar falls back from tearpath to path and traces the
+    masks ray by ray): written, finite, identical outside the difference mask, the tear seen."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, read_pair, stimulus, write_mesh
+
+    from cli.jobs import render_stimulus
+
+    face = egg(3)
+    drop = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "drop.ply")
+    stim = stimulus(face, tears=({"kind": "mesh", "name": "drop", "path": drop},),
+                    camera=CLOSE_CAMERA, render={"resolution": [16, 16], "spp": 1,
+                                                 "variant": any_variant})
+    result = render_stimulus(stim, tmp_path / "out", face=face)
+    assert result.variant == any_variant
+    img_w, img_o, w, _, hw, _ = read_pair(result)
+    diff = w["diff_mask"] > 0
+    assert np.isfinite(img_w).all() and np.array_equal(img_w[~diff], img_o[~diff])
+    assert w["tear_mask"].sum() > 0 and hw["variant"] == any_variant
