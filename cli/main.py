@@ -257,7 +257,7 @@ def cmd_preview(args) -> int:
     con = console()
     con.print(f"variant {views[0]['variant']} ({views[0]['variant_reason']})")
     for v in views:
-        con.print(f"{v['view']}: {v['png']} and {v['exr']} ({v['seconds']:.1f} s)")
+        con.print(f"{v['view']}: {v['png']} and {v['exr']} ({v['seconds']:.2f} s to render)")
     return 0
 
 
@@ -329,7 +329,7 @@ def cmd_render(args) -> int:
     by_id = {r["image_id"]: r for r in result.images}
     table = Table(title=f"stimulus {result.stimulus_id} ({result.variant})")
     for col in ("time", "with tear", "without tear", "tear px", "differing px"):
-        table.add_column(col)
+        table.add_column(col, overflow="fold")
     if args.pair:
         for p in result.pairs:
             table.add_row(f"{p['time']:g}", by_id[p["with_image"]]["png"],
