@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import re
 import sys
 import time
@@ -234,7 +235,7 @@ def cmd_preview(args) -> int:
     from cli import jobs
 
     check_output_folder(args.out, what="--out")
-    if args.time is not None and not args.time == args.time:  # NaN
+    if not math.isfinite(args.time):
         raise InputError(f"--time {args.time}: expected a finite number of seconds")
     table = {
         "face": _face_table(args), "expressions": list(args.expression),
@@ -244,8 +245,7 @@ def cmd_preview(args) -> int:
     }
     overrides, options = _stimulus_overrides(args)
     table["render"].update(overrides.get("render", {}))
-    options.update({k: v for k, v in _FACE_OPTIONS.items()}, times="--time",
-                   expressions="--expression", tears="--tear")
+    options.update(_FACE_OPTIONS, times="--time", expressions="--expression", tears="--tear")
     stimuli = []
     try:
         for view in args.views:
@@ -375,7 +375,7 @@ def cmd_export_scene(args) -> int:
     from outputs.results import check_output_folder
 
     check_output_folder(args.out, what="--out")
-    if args.time is not None and not args.time == args.time:
+    if args.time is not None and not math.isfinite(args.time):
         raise InputError(f"--time {args.time}: expected a finite number of seconds")
     stim = _load(args)
     xml = jobs.export_scene(stim, args.out, time=args.time, with_tear=not args.without_tear,
