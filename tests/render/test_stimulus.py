@@ -99,6 +99,20 @@ def test04_tear_inside_skin_is_an_error_naming_it(face):
         check_tears_outside_skin(face, [("deep", film(face, [0, 0, 90], 12.0, bottom=0.3))])
 
 
+def test04b_a_mesh_tear_may_be_sunk_as_deep_as_it_says(face, tmp_path):
+    """``embed_depth_mm`` of a mesh tear is how deep its base lies in the skin on purpose: the
+    tear-in-skin check allows that much more."""
+    from _stand_ins import frame
+
+    deep = write_mesh(film(face, [0, 0, 90], 12.0, bottom=0.3), tmp_path / "deep.ply")
+    plain = stimulus(face, tears=({"kind": "mesh", "name": "deep", "path": deep},))
+    with pytest.raises(InputError, match=r"tear 'deep'.*at most 0.1 mm"):
+        frame(plain, face).check_tears()
+    sunk = stimulus(face, tears=({"kind": "mesh", "name": "deep", "path": deep, "embed_depth_mm": 0.25},))
+    frame(sunk, face).check_tears()
+    assert sunk.id != plain.id  # and it is part of the id
+
+
 def test05_pair_is_bit_identical_outside_the_difference_mask(pair):
     stim, result = pair
     img_w, img_o, w, o, hw, ho = read_pair(result)
