@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fxgen.errors import InputError, Interrupted
+from fxgen.errors import Interrupted
 from fxgen.fileio import staged_dir
 from fxgen.frames import FrameSource, build_face
 from fxgen.spec import stable_hash
@@ -105,10 +105,10 @@ class FaceCache:
         self.given = given
 
     def get(self, stim):
-        if self.given is not None:
+        """The face, or None for a stimulus resolved with a face given in code that was not
+        passed (:meth:`fxgen.frames.FrameSource.for_stimulus` says so)."""
+        if self.given is not None or stim.face_fingerprint is not None:
             return self.given
-        if stim.face_fingerprint is not None:
-            raise InputError(f"{stim.source}: the stimulus's face was given in code; pass it")
         key = stable_hash(stim.full["face"])
         if key in _FACES:
             _FACES.move_to_end(key)

@@ -268,7 +268,7 @@ def cmd_mesh(args) -> int:
     from fxgen.spec import FaceSpec
     from fxgen.spec._base import describe_validation_error, validate
     from fxgen.spec.expression import combine_layers, load_expression
-    from fxgen.spec.tear import tear_from_dict
+    from fxgen.spec.tear import load_tear, tear_from_dict
     from fxgen.spec.times import parse_times
     from outputs.results import check_output_folder
 
@@ -279,14 +279,8 @@ def cmd_mesh(args) -> int:
     check_output_folder(args.out, what="--out")
     start = time.perf_counter()
     times = parse_times(args.times)
-    tears = []
-    for entry in _tear_entries(args):
-        if isinstance(entry, str):
-            from fxgen.spec.tear import load_tear
-
-            tears.append(load_tear(entry))
-        else:
-            tears.append(tear_from_dict(entry, where="--tear"))
+    tears = [load_tear(e) if isinstance(e, str) else tear_from_dict(e, where="--tear")
+             for e in _tear_entries(args)]
     exprs = [load_expression(e) for e in args.expression]
     layers = list(combine_layers(exprs))
     changes = {}

@@ -75,15 +75,6 @@ class Pair:
     without_tear: Image
     diff_mask: np.ndarray
 
-    @property
-    def tear_pixels(self) -> float:
-        """The tear's summed pixel coverage."""
-        return float(self.with_tear.tear_mask.sum())
-
-    @property
-    def differing_pixels(self) -> int:
-        return int(self.diff_mask.sum())
-
 
 def render_image(scene, settings) -> tuple[np.ndarray, float]:
     """``mi.render`` with the settings' spp and seed (always explicit: spp sticks otherwise);

@@ -99,19 +99,16 @@ def read_toml(path) -> dict:
         raise InputError(f"{path}: not valid TOML: {err}") from None
 
 
-#: The values a discriminated union tags its errors with (the tear kinds).
-_UNION_TAGS = {"drip", "shed", "mesh"}
-
-
-def describe_validation_error(err: ValidationError, prefix: str = "") -> str:
+def describe_validation_error(err: ValidationError, prefix: str = "", tags=()) -> str:
     """A pydantic ``ValidationError`` as one line: ``key 'a.b': what (got value)`` per problem.
 
-    ``prefix`` names the table the model was read from (``'camera'`` gives ``'camera.fov'``).
+    ``prefix`` names the table the model was read from (``'camera'`` gives ``'camera.fov'``);
+    ``tags`` are a tagged union's tags, which pydantic puts first in a location but are no key.
     """
     parts = []
     for e in err.errors():
         loc = [str(x) for x in e["loc"]]
-        if loc and loc[0] in _UNION_TAGS:  # a tagged union's branch: the tag is not a key
+        if loc and loc[0] in tags:
             loc = loc[1:]
         key = ".".join(x for x in (prefix, *loc) if x != "") or "(top level)"
         msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
@@ -121,15 +118,15 @@ def describe_validation_error(err: ValidationError, prefix: str = "") -> str:
     return "; ".join(parts)
 
 
-def validate(model, data, where: str, prefix: str = ""):
-    """``data`` validated into ``model`` (a model class or a ``TypeAdapter``), or an
-    :class:`InputError` that names ``where`` and the key."""
+def validate(model, data, where: str, prefix: str = "", tags=()):
+    """``data`` validated into ``model`` (a model class or a ``TypeAdapter``; ``tags``: its
+    union's tags), or an :class:`InputError` that names ``where`` and the key."""
     try:
         if isinstance(model, TypeAdapter):
             return model.validate_python(data)
         return model.model_validate(data)
     except ValidationError as err:
-        raise InputError(f"{where}: {describe_validation_error(err, prefix)}") from None
+        raise InputError(f"{where}: {describe_validation_error(err, prefix, tags)}") from None
 
 
 def load_model(path, model: type[BaseModel]):

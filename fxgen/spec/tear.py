@@ -304,7 +304,7 @@ def tear_from_dict(data: dict, *, where: str = "tear spec", prefix: str = ""):
         raise InputError(f"{where}: key {prefix or '(top level)'!r}: expected a tear preset name "
                          f"or a table with a 'kind' ({', '.join(TEAR_KINDS)} or mesh), "
                          f"got {data!r}")
-    return validate(_TEAR, data, where, prefix)
+    return validate(_TEAR, data, where, prefix, tags=(*TEAR_KINDS, "mesh"))
 
 
 def load_tear(name_or_path) -> DripTear | ShedTear:
