@@ -583,10 +583,11 @@ def export_scene(stim, out_dir, *, time: float | None = None, with_tear: bool = 
 
 
 def write_mesh_animation(face, layers, tears, times, out_dir, *, ply: bool = True, glb: bool = True,
-                         info: dict | None = None, what: str = "output folder"):
+                         info: dict | None = None, what: str = "output folder", blendshapes=()):
     """``fxgen mesh``: the animated face as PLY frames, ``animation.glb`` and ``manifest.json``."""
     from fxgen.animation import write_animation
 
     out = check_output_folder(out_dir, what=what)
-    return write_animation(FrameSource(face, layers, tears), times, out, ply=ply, glb=glb, info=info)
+    return write_animation(FrameSource(face, layers, tears, blendshapes), times, out, ply=ply,
+                           glb=glb, info=info)
 

@@ -77,15 +77,33 @@ def _blame(err: InputError, options: dict[str, str]) -> InputError:
 # -- the face a command's options name ----------------------------------------------------------
 
 _FACE_OPTIONS = {"face.seed": "--seed", "face.params": "--param", "face.skin_tone": "--skin-tone",
-                 "face.mesh": "--face", "face.landmarks": "--landmarks"}
+                 "face.mesh": "--face", "face.landmarks": "--landmarks", "face.model": "--model",
+                 "face.identity": "--identity"}
+
+
+def _parse_identity(text: str) -> tuple[int, float]:
+    k, sep, v = text.partition("=")
+    try:
+        if not sep:
+            raise ValueError
+        return int(k), float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MODE=WEIGHT (e.g. 0=1.5), got {text!r}") from None
 
 
 def _add_face_source(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("face (the procedural head by default)")
-    g.add_argument("--seed", type=int, default=None, help="random identity of the procedural head")
+    g = p.add_argument_group("face (the scan-based ICT head by default)")
+    g.add_argument("--model", choices=("ict", "procedural"), default=None,
+                   help="the built-in head: ict (scan-based, the default) or procedural")
+    g.add_argument("--seed", type=int, default=None, help="random identity of the built-in head")
+    g.add_argument(
+        "--identity", type=_parse_identity, action="append", default=[], metavar="MODE=WEIGHT",
+        help="an ICT identity mode's weight, mode 0-39, weight -3..3 (repeatable)",
+    )
     g.add_argument(
         "--param", type=_parse_param, action="append", default=[], metavar="NAME=VALUE",
-        help="a shape parameter of the procedural head (repeatable; see `fxgen face --list-params`)",
+        help="a shape parameter of the procedural head (repeatable; needs --model procedural; "
+             "see `fxgen face --list-params`)",
     )
     g.add_argument("--skin-tone", type=float, default=None, help="0 (very light) to 1 (very dark)")
     g.add_argument("--face", type=Path, default=None, help="a mesh of your own (OBJ, PLY, GLB, STL)")
@@ -94,8 +112,13 @@ def _add_face_source(p: argparse.ArgumentParser) -> None:
 
 def _face_table(args) -> dict:
     """The ``[face]`` table a command's face options give."""
-    if args.face is not None and (args.seed is not None or args.param):
-        raise InputError("--face cannot be combined with --seed or --param")
+    if args.face is not None and (args.seed is not None or args.param or args.identity
+                                  or args.model is not None):
+        raise InputError("--face cannot be combined with --model, --seed, --identity or --param")
+    if args.param and args.model != "procedural":
+        raise InputError("--param sets the procedural head's shape: add --model procedural")
+    if args.identity and args.model == "procedural":
+        raise InputError("--identity sets the ICT head's identity modes: drop --model procedural")
     if args.landmarks is not None and args.face is None:
         raise InputError("--landmarks needs --face")
     table: dict = {}
@@ -103,8 +126,19 @@ def _face_table(args) -> dict:
         table["mesh"] = str(args.face)
         if args.landmarks is not None:
             table["landmarks"] = str(args.landmarks)
+    if args.model is not None:
+        table["model"] = args.model
     if args.seed is not None:
         table["seed"] = args.seed
+    if args.identity:
+        from fxgen.spec.face import IDENTITY_MODES
+
+        weights = dict(args.identity)
+        bad = [k for k in weights if not 0 <= k < IDENTITY_MODES]
+        if bad:
+            raise InputError(f"--identity {bad[0]}=...: mode {bad[0]} is out of range (expected "
+                             f"0 to {IDENTITY_MODES - 1})")
+        table["identity"] = [weights.get(k, 0.0) for k in range(max(weights) + 1)]
     if args.param:
         table["params"] = dict(args.param)
     if args.skin_tone is not None:
@@ -238,7 +272,9 @@ def cmd_preview(args) -> int:
     if not math.isfinite(args.time):
         raise InputError(f"--time {args.time}: expected a finite number of seconds")
     table = {
-        "face": _face_table(args), "expressions": list(args.expression),
+        "face": _face_table(args),
+        "expressions": [e if args.intensity == 1.0 else {"preset": e, "intensity": args.intensity}
+                        for e in args.expression],
         "tears": _tear_entries(args), "times": [args.time],
         "lights": {"preset": args.lights},
         "render": {"preset": args.settings},
@@ -281,8 +317,9 @@ def cmd_mesh(args) -> int:
     times = parse_times(args.times)
     tears = [load_tear(e) if isinstance(e, str) else tear_from_dict(e, where="--tear")
              for e in _tear_entries(args)]
-    exprs = [load_expression(e) for e in args.expression]
+    exprs = [load_expression(e, args.intensity) for e in args.expression]
     layers = list(combine_layers(exprs))
+    shapes = combine_layers(exprs, "blendshapes")
     changes = {}
     if args.valid_fraction is not None:
         changes["valid_fraction"] = args.valid_fraction
@@ -301,11 +338,13 @@ def cmd_mesh(args) -> int:
     face = build_face(_resolved_face(spec))
     files = jobs.write_mesh_animation(
         face, layers, tears, times, args.out, ply=not args.no_frames, glb=not args.no_glb,
+        blendshapes=shapes,
         info={"expressions": [{"name": e.name, "source": e.source} for e in exprs]}, what="--out")
     moved = files.manifest.parent
     console().print(
         f"{len(times)} frames of {', '.join([e.name for e in exprs] + list(args.tear))} "
-        f"({len(layers)} layers) -> {moved} ({time.perf_counter() - start:.1f} s)"
+        f"({len(layers)} pattern layers, {len(shapes)} blendshape layers) -> {moved} "
+        f"({time.perf_counter() - start:.1f} s)"
     )
     return 0
 
@@ -418,6 +457,10 @@ def _add_expression_and_tear(p, *, what: str) -> None:
     p.add_argument(
         "--expression", action="append", default=[], metavar="NAME",
         help="expression preset (scenes/expressions) or TOML file; repeatable, layers combine",
+    )
+    p.add_argument(
+        "--intensity", type=float, default=1.0, metavar="X",
+        help="intensity of every --expression: 0 neutral, 1 as the preset is written (max 1.5)",
     )
     p.add_argument(
         "--tear", action="append", default=[], metavar="KIND_OR_PRESET",

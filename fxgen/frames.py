@@ -10,6 +10,7 @@ from here.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,20 +19,28 @@ from fxgen.errors import InputError
 from fxgen.face.model import Face
 from fxgen.layers import Deformer, prepare
 from fxgen.proximity import MAX_TEAR_EMBED_MM, check_tears_outside_skin
+from fxgen.spec.expression import read_arkit_track
 from fxgen.spec.face import FaceSpec
 from fxgen.spec.tear import DripTear, MeshTear, ShedTear
 from fxgen.tears import tears_at
 
 __all__ = ["Frame", "FrameSource", "build_face"]
 
+log = logging.getLogger(__name__)
+
 
 def build_face(spec: FaceSpec) -> Face:
-    """The face a spec names: a user's mesh with its landmarks (paths as resolved), or the
-    procedural head."""
+    """The face a spec names: a user's mesh with its landmarks (paths as resolved), the
+    scan-based head (the default) or the procedural head."""
     if spec.mesh is not None:
         from fxgen.face.loading import load_face
 
         return load_face(spec.mesh, spec.landmarks, skin_tone=spec.tone)
+    if spec.model == "ict":
+        from fxgen.face.ict import ict_head
+
+        return ict_head(spec.seed, identity=spec.identity, skin_tone=spec.skin_tone,
+                        hair=spec.hair)
     from fxgen.face.procedural import procedural_head
 
     return procedural_head(spec.seed, skin_tone=spec.skin_tone, **spec.params)
@@ -46,8 +55,8 @@ class Frame:
     time : float
         Animation time, s.
     face : Face
-        The face at this time (its skin moved by the expressions; parts and landmarks as at
-        rest).
+        The face at this time (its skin, and the parts of a face with blendshapes, moved by
+        the expressions; landmarks as at rest).
     tears : tuple of (str, trimesh.Trimesh)
         Every tear that exists now, named.
     wetness : (n_skin,) float32 or None
@@ -77,6 +86,13 @@ class Frame:
 class FrameSource:
     """The face, its expression layers and its tears, evaluated at any time.
 
+    One deformation: the skin at time ``t`` is ``rest + B(t) + P(t) n_rest``, where ``B(t)`` is
+    the blendshape layers' movement (``sum_i w_i(t) delta_i`` over the face's blendshapes, which
+    moves its parts too: eyes, teeth, lashes) and ``P(t)`` the pattern layers' displacement along
+    the rest-pose normals (:mod:`fxgen.layers`), so the paper's wrinkles ride on the movement.
+    A face without blendshapes (the procedural head, a user's mesh) skips the blendshape layers
+    and says so once in the log: its expressions are wrinkles only.
+
     Parameters
     ----------
     face : Face
@@ -86,11 +102,21 @@ class FrameSource:
         and layers).
     tears : sequence of DripTear, ShedTear or MeshTear
         fxgen's tears are built on each frame's skin; a mesh tear's file is read once.
+    blendshapes : sequence of fxgen.spec.expression.BlendshapeLayer
+        Movement layers; their ARKit tracks are read once.
     """
 
-    def __init__(self, face: Face, layers=(), tears=()):
+    def __init__(self, face: Face, layers=(), tears=(), blendshapes=()):
         self.face = face
         self.layers = tuple(layers)
+        self.blendshapes = tuple(b for b in blendshapes if b.scale > 0.0)
+        if self.blendshapes and face.morphs is None:
+            log.warning("the face from %r has no blendshapes: the expressions' movement (%s) "
+                        "is skipped, their wrinkles are kept", face.source,
+                        ", ".join(b.name for b in self.blendshapes))
+            self.blendshapes = ()
+        self.tracks = {b.name: read_arkit_track(b.track, b.track_fps)
+                       for b in self.blendshapes if b.track is not None}
         self.deformer: Deformer | None = None
         if self.layers:
             key = ("deformer", tuple(json.dumps(la.model_dump(mode="json"), sort_keys=True)
@@ -109,11 +135,35 @@ class FrameSource:
             if stim.face_fingerprint is not None:
                 raise InputError(f"{stim.source}: the stimulus's face was given in code; pass it")
             face = build_face(stim.face)
-        return cls(face, stim.layers, stim.tears)
+        return cls(face, stim.layers, stim.tears, stim.blendshapes)
+
+    def weights_at(self, time: float) -> dict[str, float]:
+        """The blendshape weights at ``time``, summed over the blendshape layers (only the
+        shapes some layer moves; none on a face without blendshapes)."""
+        total: dict[str, float] = {}
+        for b in self.blendshapes:
+            for k, v in b.static_weights(time).items():
+                total[k] = total.get(k, 0.0) + v
+            if b.track is not None:
+                since = float(time) - b.schedule.onset
+                for k, v in self.tracks[b.name].at(since).items():
+                    total[k] = total.get(k, 0.0) + b.scale * v
+        return total
 
     def face_at(self, time: float) -> Face:
         """The face at ``time``: the rest face itself when no expression moves it."""
-        return self.face if self.deformer is None else self.deformer.face_at(time)
+        weights = {k: v for k, v in self.weights_at(time).items() if v != 0.0}
+        if not weights:
+            return self.face if self.deformer is None else self.deformer.face_at(time)
+        morphs = self.face.morphs
+        coarse = morphs.coarse_delta(weights)
+        skin = (np.asarray(self.face.skin.vertices) if self.deformer is None
+                else self.deformer.deform(time))
+        skin = skin + morphs.skin_delta(weights, coarse)
+        parts = {name: np.asarray(self.face.parts[name].mesh.vertices) + d
+                 for name, d in morphs.part_deltas(weights, coarse).items()
+                 if name in self.face.parts}
+        return self.face.with_skin_vertices(skin, parts)
 
     def at(self, time: float, *, wetness: bool = True) -> Frame:
         """Everything geometric at animation ``time`` (see :class:`Frame`); ``wetness=False``

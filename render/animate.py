@@ -3,7 +3,11 @@
 Update strategy (``mode="inplace"``, the default). The scene is loaded once. Each frame writes
 the skin's new vertex positions and wetness, and each tear's new vertices, faces and normals,
 through ``mi.traverse(scene)`` (:func:`render.mesh_adapter.set_scene_geometry`) and one
-``params.update()``, which rebuilds the BVH and never recompiles the render kernel. Mitsuba 3.9.1
+``params.update()``, which rebuilds the BVH and never recompiles the render kernel. On a face
+with blendshapes the parts (eyeballs, teeth, gums) move with the expression and are written the
+same way. Hair
+curves (:mod:`render.hair`) follow the skin: their control points are rebuilt on the frame's
+skin and written the same way (same curves, new positions). Mitsuba 3.9.1
 accepts a *different* vertex and face count through these parameters (measured: a mesh grown
 from 162 to 642 vertices and back renders right), so a growing tear is updated in place too.
 Only when the *set* of tears changes (a tear appears, or a drop falls out of existence) is the
@@ -60,6 +64,7 @@ class AnimationScene:
         """Bring the scene to ``frame``; True if it had to be (re)loaded."""
         import mitsuba as mi
 
+        from render.hair import set_scene_hair
         from render.mesh_adapter import set_scene_geometry
 
         names = tuple(name for name, _ in frame.tears)
@@ -79,6 +84,15 @@ class AnimationScene:
         for name, mesh in frame.tears:
             set_scene_geometry(self.params, tear_key(name), mesh.vertices, mesh.faces,
                                mesh.vertex_normals, update=False)
+        if frame.face.morphs is not None:  # blendshapes move the parts too (lids, jaw, eyes)
+            from render.materials import UNRENDERED_PART_MATERIALS
+
+            for name, part in frame.face.parts.items():
+                if part.material not in UNRENDERED_PART_MATERIALS:
+                    set_scene_geometry(self.params, "part_" + name.replace(".", "_"),
+                                       part.mesh.vertices, update=False)
+        for spec in self.renderer.hair_specs(frame):  # hair rides on the skin, same curves
+            set_scene_hair(self.params, spec, update=False)
         mid = _time.perf_counter()
         self.params.update()
         self.upload_s, self.update_s = mid - start, _time.perf_counter() - mid

@@ -1,8 +1,10 @@
-"""A stimulus's scene as Mitsuba XML plus PLY meshes, for the ``mitsuba`` command line.
+"""A stimulus's scene as Mitsuba XML plus PLY meshes (and hair curve files), for the
+``mitsuba`` command line.
 
 The XML is written from the same scene dict that fxgen renders (:func:`render.scene.scene_dict`),
 with every mesh replaced by a ``ply`` shape whose bytes Mitsuba's own ``Mesh.write_ply`` made
-(positions, normals, faces and per-vertex attributes such as ``vertex_wetness``), in memory: the
+(positions, normals, texture coordinates, faces and per-vertex attributes such as
+``vertex_wetness``), and every bitmap texture held as an array written as an OpenEXR file, in memory: the
 files are :mod:`outputs`' to write. An environment map is referenced beside the XML.
 
 Mitsuba 3.9.1 ships no dict-to-XML writer (there is no ``mitsuba.python.xml``), so
@@ -31,11 +33,13 @@ PLUGIN_TAGS: dict[str, str] = {
     **{t: "rfilter" for t in ("box", "gaussian", "tent")},
     **{t: "emitter" for t in ("area", "constant", "envmap", "point", "directional")},
     **{t: "bsdf" for t in ("principled", "blendbsdf", "dielectric", "roughdielectric",
-                           "diffuse", "thindielectric", "conductor", "plastic", "twosided")},
+                           "diffuse", "thindielectric", "conductor", "plastic", "twosided",
+                           "hair")},
     **{t: "texture" for t in ("mesh_attribute", "bitmap", "checkerboard")},
     **{t: "medium" for t in ("homogeneous",)},
     **{t: "phase" for t in ("isotropic", "hg")},
-    **{t: "shape" for t in ("rectangle", "ply", "obj", "sphere", "disk", "serialized")},
+    **{t: "shape" for t in ("rectangle", "ply", "obj", "sphere", "disk", "serialized",
+                            "bsplinecurve", "linearcurve")},
 }
 
 
@@ -94,13 +98,16 @@ def dict_to_xml(scene: dict) -> str:
     return '<?xml version="1.0" encoding="utf-8"?>\n' + "\n".join(_element(None, scene, "")) + "\n"
 
 
-def scene_files(scene: dict, shape_specs) -> tuple[dict[str, bytes], dict[str, str]]:
+def scene_files(scene: dict, shape_specs, hair=()) -> tuple[dict[str, bytes], dict[str, str]]:
     """The files of ``scene`` (its meshes given as :class:`render.scene.ShapeSpec`), in memory.
 
     ``scene`` is a scene dict without meshes (as :func:`render.scene.scene_dict` gives for an
-    empty ``shapes``); each shape spec becomes ``meshes/<key>.ply`` plus a ``ply`` shape, an
-    environment map ``textures/<name>``. Returns ``({relative path: bytes}, {relative path:
-    source file to copy})``: ``scene.xml`` and the meshes, and the environment map.
+    empty ``shapes``); each shape spec becomes ``meshes/<key>.ply`` plus a ``ply`` shape, each
+    hair group (:class:`render.hair.HairSpec`) ``curves/<key>.txt`` plus a ``bsplinecurve``
+    shape, an environment map ``textures/<name>``, and a bitmap texture given as an array (the eyes' iris,
+sclera and cornea mask) ``textures/<key>_<property path>.exr``. Returns ``({relative path: bytes},
+    {relative path: source file to copy})``: ``scene.xml``, the meshes and curves, and the
+    environment map.
     """
     import mitsuba as mi
 
@@ -126,12 +133,36 @@ def scene_files(scene: dict, shape_specs) -> tuple[dict[str, bytes], dict[str, s
         stream = mi.MemoryStream()
         meshes[spec.key].write_ply(stream)
         files[rel] = bytes(stream.raw_buffer())
-        shape = {"type": "ply", "filename": rel, "bsdf": spec.bsdf}
+        bsdf = _bitmaps_to_files(spec.bsdf, f"textures/{spec.key}", files)
+        shape = {"type": "ply", "filename": rel, "bsdf": bsdf}
         if spec.interior is not None:
             shape["interior"] = spec.interior
         scene[spec.key] = shape
+    from render.hair import curve_file_text
+
+    for spec in hair:
+        rel = f"curves/{spec.key}.txt"
+        files[rel] = curve_file_text(spec.counts, spec.control_points).encode("ascii")
+        scene[spec.key] = {"type": "bsplinecurve", "filename": rel, "bsdf": spec.bsdf}
     files["scene.xml"] = dict_to_xml(scene).encode("utf-8")
     return files, copies
+
+
+def _bitmaps_to_files(d, stem: str, files: dict[str, bytes]):
+    """``d`` with each ``bitmap`` whose pixels are an array (``data``) given a ``filename``
+    instead: an OpenEXR file (float, linear) ``<stem>_<property path>.exr`` added to ``files``."""
+    if not isinstance(d, dict):
+        return d
+    if d.get("type") == "bitmap" and isinstance(d.get("data"), np.ndarray):
+        import mitsuba as mi
+
+        rel = f"{stem}.exr"
+        stream = mi.MemoryStream()
+        pixels = np.array(d["data"], dtype=np.float32, order="C", copy=True)  # writable for Mitsuba
+        mi.Bitmap(pixels).write(stream, mi.Bitmap.FileFormat.OpenEXR)
+        files[rel] = bytes(stream.raw_buffer())
+        return {**{k: v for k, v in d.items() if k != "data"}, "filename": rel}
+    return {k: _bitmaps_to_files(v, f"{stem}_{k}", files) for k, v in d.items()}
 
 
 def stimulus_scene_files(renderer, frame, *, with_tear: bool = True):
@@ -141,7 +172,8 @@ def stimulus_scene_files(renderer, frame, *, with_tear: bool = True):
 
     stim = renderer.stim
     scene = scene_dict(stim.camera, stim.lights, stim.settings, {})
-    return scene_files(scene, renderer.shape_specs(frame, with_tear=with_tear))
+    return scene_files(scene, renderer.shape_specs(frame, with_tear=with_tear),
+                       renderer.hair_specs(frame))
 
 
 def mitsuba_cli() -> list[str]:

@@ -143,7 +143,14 @@ def _integrator_class():
                 L = dr.select(count, L + beta * w * ds.emitter.eval(si, count), L)
 
                 bsdf = si.bsdf(ray)
-                valid |= active & si.is_valid() & ~mi.has_flag(bsdf.flags(), mi.BSDFFlags.Null)
+                # Only a purely null surface is see-through for the alpha channel: the hair
+                # BSDF has a null component (for its back side) besides its glossy one.
+                flags = bsdf.flags()
+                opaque = (~mi.has_flag(flags, mi.BSDFFlags.Null)
+                          | mi.has_flag(flags, mi.BSDFFlags.Smooth)
+                          | mi.has_flag(flags, mi.BSDFFlags.DeltaReflection)
+                          | mi.has_flag(flags, mi.BSDFFlags.DeltaTransmission))
+                valid |= active & si.is_valid() & opaque
                 active_next = active & si.is_valid() & (depth + 1 < self.max_depth)
 
                 # Next-event estimation with see-through shadow rays.

@@ -52,16 +52,51 @@ BROW_COVERAGE = 0.8
 LIP_TINT = (1.0, 0.74, 0.75)
 
 
-def skin_albedo_map(tone: float, brow=None, lip=None) -> np.ndarray:
+#: Complexion tints (skin albedo times these at density 1; see
+#: :func:`fxgen.face.appearance.complexion_densities`): redder cheeks, nose and ears (more
+#: blood: haemoglobin absorbs green and blue), darker, purple-brown skin around the eyes, and
+#: redder lips (on top of :data:`LIP_TINT`).
+COMPLEXION_TINTS: dict[str, tuple[float, float, float]] = {
+    "cheek": (1.0, 0.87, 0.89),
+    "nose": (1.0, 0.88, 0.90),
+    "ear": (1.0, 0.85, 0.87),
+    "periorbital": (0.86, 0.81, 0.87),
+    "lips": (0.95, 0.82, 0.85),
+    # under short scalp hair: the skin seen between the strands darkened toward the hair's
+    # brown (the cropped hair's roots and shade), so the scalp does not show through pale
+    "scalp": (0.30, 0.24, 0.20),
+}
+#: Mucosa of the mouth and eye sockets (linear sRGB): a dark red; darker skin tones darken it
+#: a little (pigmented mucosa) through :data:`MUCOSA_TONE_EXPONENT`.
+MUCOSA_ALBEDO = (0.30, 0.075, 0.065)
+MUCOSA_TONE_EXPONENT = 0.25
+
+
+def mucosa_albedo(tone: float) -> np.ndarray:
+    """(3,) linear albedo of the sockets' mucosa for a skin tone."""
+    scale = (skin_albedo(tone).mean() / skin_albedo(0.3).mean()) ** MUCOSA_TONE_EXPONENT
+    return np.asarray(MUCOSA_ALBEDO) * scale
+
+
+def skin_albedo_map(tone: float, brow=None, lip=None, *, complexion=None,
+                    mucosa=None) -> np.ndarray:
     """(n, 3) linear albedo per skin vertex: skin of ``tone`` with lips and brows where the
-    densities ``lip`` and ``brow`` (each (n,) in [0, 1], see :mod:`fxgen.face.appearance`) say."""
-    n = len(brow) if brow is not None else len(lip)
+    densities ``lip`` and ``brow`` (each (n,) in [0, 1], see :mod:`fxgen.face.appearance`) say,
+    the regional ``complexion`` (a dict of such densities by :data:`COMPLEXION_TINTS` names)
+    and the sockets' ``mucosa`` (density (n,))."""
+    given = [a for a in (brow, lip, mucosa, *(complexion or {}).values()) if a is not None]
+    n = len(given[0])
     albedo = np.tile(skin_albedo(tone), (n, 1))
+    for region, density in (complexion or {}).items():
+        albedo *= 1.0 + np.asarray(density, float)[:, None] * (np.asarray(COMPLEXION_TINTS[region]) - 1.0)
     if lip is not None:
         albedo *= 1.0 + np.asarray(lip, float)[:, None] * (np.asarray(LIP_TINT) - 1.0)
     if brow is not None:
         a = BROW_COVERAGE * np.asarray(brow, float)[:, None]
         albedo = albedo * (1.0 - a) + a * np.asarray(BROW_HAIR_ALBEDO)
+    if mucosa is not None:
+        m = np.asarray(mucosa, float)[:, None]
+        albedo = albedo * (1.0 - m) + m * mucosa_albedo(tone)
     return albedo.astype(np.float32)
 
 
@@ -109,8 +144,81 @@ def wet_skin_bsdf(tone: float, *, wetness_attribute: str = "vertex_wetness",
     }
 
 
-def part_bsdf(material: str, *, iris_color=(0.16, 0.085, 0.035)) -> dict:
-    """BSDF dict for a face part's material (see :data:`fxgen.face.PART_MATERIALS`)."""
+#: The scan-based head's parts. Teeth: off-white enamel, slightly glossy. Gums and tongue:
+#: moist pink-red mucosa. Linear sRGB albedos.
+TEETH_ALBEDO = (0.62, 0.56, 0.45)
+TEETH_ROUGHNESS = 0.3
+GUMS_ALBEDO = (0.42, 0.12, 0.11)
+GUMS_ROUGHNESS = 0.35
+#: The wet sclera's gloss (the tear film over it) and its uniform albedo when no texture is given.
+SCLERA_ROUGHNESS = 0.18
+#: Per-vertex weight of the clear cornea on an eye's outer shell (the fallback without textures).
+CORNEA_ATTRIBUTE = "vertex_cornea"
+#: Part materials that are not rendered: the lash cards (hair curves replace them), the
+#: eye-occlusion strips (made for a real-time shader) and the lacrimal strips (as a
+#: ``thindielectric`` sheet they showed, in an eye close-up, as a grey band with sparkles along
+#: the lid margins, not as a tear meniscus). :func:`render.scene.shape_specs` leaves them out
+#: of the scene; :func:`part_bsdf` still gives each a BSDF (a ``null`` one for the first two:
+#: in ``path`` even a null surface blocks shadow rays, so they are better left out).
+UNRENDERED_PART_MATERIALS: tuple[str, ...] = ("eyelash", "eye_occlusion", "lacrimal")
+
+
+def _bitmap(data, *, raw: bool = False) -> dict:
+    """A ``bitmap`` texture of an (h, w, c) float array (linear values), clamped at the edges.
+    The array stays numpy here; :mod:`render.mesh_adapter` hands it to Mitsuba."""
+    return {"type": "bitmap", "data": np.asarray(data, np.float32), "raw": bool(raw),
+            "wrap_mode": "clamp", "filter_type": "bilinear"}
+
+
+def _texture(textures, role: str, default, *, raw: bool = False) -> dict:
+    if textures is not None and role in textures:
+        return _bitmap(textures[role], raw=raw)
+    return rgb(default)
+
+
+def eye_outer_bsdf(textures=None) -> dict:
+    """An ICT eye's outer shell: opaque wet sclera, except a clear cornea (a smooth dielectric,
+    :data:`fxgen.constants.CORNEA_IOR`) over the iris.
+
+    A ``blendbsdf`` from sclera (weight 0) to cornea (weight 1). ``textures`` (from
+    :func:`render.eyes.part_textures`, read through the shell's uv) give the weight
+    (``"cornea"``, soft across the limbus) and the sclera's albedo (``"sclera"``); without them
+    the weight is the per-vertex attribute :data:`CORNEA_ATTRIBUTE` (coarse: the ICT shell's
+    edges are about 2 mm) and the sclera uniform.
+    """
+    from render.eyes import SCLERA_ALBEDO
+
+    if textures is not None and "cornea" in textures:
+        weight = _bitmap(textures["cornea"], raw=True)
+    else:
+        weight = {"type": "mesh_attribute", "name": CORNEA_ATTRIBUTE}
+    sclera = {
+        "type": "principled",
+        "base_color": _texture(textures, "sclera", SCLERA_ALBEDO),
+        "roughness": SCLERA_ROUGHNESS,
+        "specular": _principled_specular(CORNEA_IOR),
+    }
+    cornea = {"type": "dielectric", "int_ior": CORNEA_IOR, "ext_ior": 1.0}
+    return {"type": "blendbsdf", "weight": weight, "bsdf_0": sclera, "bsdf_1": cornea}
+
+
+def eye_inner_bsdf(textures=None, *, iris_color=None) -> dict:
+    """An ICT eye's inner shell: the iris and pupil (texture ``"iris"``, see
+    :func:`render.eyes.iris_texture`), white sclera elsewhere (hidden under the outer shell).
+    Diffuse: under the aqueous humour the iris's surface reflection is negligible. Without a
+    texture, uniformly ``iris_color``."""
+    from render.eyes import BROWN_IRIS
+
+    return {"type": "diffuse",
+            "reflectance": _texture(textures, "iris", BROWN_IRIS if iris_color is None else iris_color)}
+
+
+def part_bsdf(material: str, *, iris_color=(0.16, 0.085, 0.035), textures=None) -> dict:
+    """BSDF dict for a face part's material (see :data:`fxgen.face.PART_MATERIALS`).
+
+    ``textures`` (arrays by role, :func:`render.eyes.part_textures`) are used by the ICT eye's
+    shells (``eye_outer``, ``eye_inner``); ``iris_color`` by the procedural ``iris``.
+    """
     if material == "sclera":
         return {
             "type": "principled",
@@ -124,7 +232,24 @@ def part_bsdf(material: str, *, iris_color=(0.16, 0.085, 0.035)) -> dict:
         return {"type": "diffuse", "reflectance": rgb((0.008, 0.008, 0.008))}
     if material == "cornea":
         return {"type": "dielectric", "int_ior": CORNEA_IOR, "ext_ior": 1.0}
-    raise InputError(f"unknown part material {material!r}; valid: sclera, iris, pupil, cornea")
+    if material == "eye_outer":
+        return eye_outer_bsdf(textures)
+    if material == "eye_inner":
+        return eye_inner_bsdf(textures)
+    if material == "teeth":
+        return {"type": "principled", "base_color": rgb(TEETH_ALBEDO),
+                "roughness": TEETH_ROUGHNESS, "specular": _principled_specular(1.63)}
+    if material == "gums":
+        return {"type": "principled", "base_color": rgb(GUMS_ALBEDO),
+                "roughness": GUMS_ROUGHNESS, "specular": _principled_specular(WATER_IOR)}
+    if material == "lacrimal":
+        # the tear meniscus: an open strip, so a thin sheet rather than a closed water shell
+        return {"type": "thindielectric", "int_ior": WATER_IOR, "ext_ior": 1.0}
+    if material in UNRENDERED_PART_MATERIALS:
+        return {"type": "null"}
+    from fxgen.face.model import PART_MATERIALS
+
+    raise InputError(f"unknown part material {material!r}; valid: {', '.join(PART_MATERIALS)}")
 
 
 def water_bsdf() -> dict:

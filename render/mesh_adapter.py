@@ -9,7 +9,7 @@ import numpy as np
 
 
 def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attributes=None,
-               interior: dict | None = None):
+               interior: dict | None = None, uv=None):
     """A ``mi.Mesh`` with ``bsdf`` attached.
 
     Parameters
@@ -29,17 +29,26 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attribut
         ``mesh_attribute`` read by name (names must start with ``vertex_``).
     interior : dict, optional
         A medium (``mi.load_dict`` convention) filling the closed mesh, for ``volpath``.
+    uv : (n, 2) float, optional
+        Vertex texture coordinates, for ``bitmap`` textures. A ``bitmap`` in ``bsdf`` may
+        carry its pixels as a numpy array (``"data"``: (h, w, c) float, linear); they are
+        handed to Mitsuba here.
     """
     import mitsuba as mi
 
     vertices = np.ascontiguousarray(vertices, dtype=np.float32)
     faces = np.ascontiguousarray(faces, dtype=np.uint32)
     props = mi.Properties()
-    props["bsdf"] = mi.load_dict(bsdf)
+    props["bsdf"] = mi.load_dict(mitsuba_dict(bsdf))
     if interior is not None:
         props["interior"] = mi.load_dict(interior)
+    if uv is not None:
+        uv = np.asarray(uv, dtype=np.float32)
+        if uv.shape != (len(vertices), 2):
+            raise ValueError(f"uv: expected ({len(vertices)}, 2) values, got {uv.shape}")
     mesh = mi.Mesh(
-        name, len(vertices), len(faces), props, has_vertex_normals=normals is not None
+        name, len(vertices), len(faces), props, has_vertex_normals=normals is not None,
+        has_vertex_texcoords=uv is not None,
     )
     for key, values in (attributes or {}).items():
         if not key.startswith("vertex_"):
@@ -53,8 +62,20 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attribut
             )
         values = np.ascontiguousarray(values).ravel()
         mesh.add_attribute(key, channels, values.tolist() if _scalar() else mi.Float(values))
-    set_geometry(mesh, vertices, faces, normals)
+    set_geometry(mesh, vertices, faces, normals, uv)
     return mesh
+
+
+def mitsuba_dict(d):
+    """``d`` (a plugin dict) with every numpy array in it (a ``bitmap``'s ``data``) made a
+    ``mi.TensorXf``, which ``mi.load_dict`` takes; other values as they are."""
+    import mitsuba as mi
+
+    if isinstance(d, dict):
+        return {k: mitsuba_dict(v) for k, v in d.items()}
+    if isinstance(d, np.ndarray):
+        return mi.TensorXf(np.ascontiguousarray(d, dtype=np.float32))
+    return d
 
 
 def _scalar() -> bool:
@@ -63,8 +84,9 @@ def _scalar() -> bool:
     return mi.variant().startswith("scalar")
 
 
-def set_geometry(mesh, vertices, faces=None, normals=None) -> None:
-    """Write new positions (and optionally faces and normals) into ``mesh`` in place."""
+def set_geometry(mesh, vertices, faces=None, normals=None, uv=None) -> None:
+    """Write new positions (and optionally faces, normals and texture coordinates) into
+    ``mesh`` in place."""
     import mitsuba as mi
 
     params = mi.traverse(mesh)
@@ -73,6 +95,8 @@ def set_geometry(mesh, vertices, faces=None, normals=None) -> None:
         arrays["faces"] = np.asarray(faces, dtype=np.uint32)
     if normals is not None:
         arrays["vertex_normals"] = np.asarray(normals, dtype=np.float32)
+    if uv is not None:
+        arrays["vertex_texcoords"] = np.asarray(uv, dtype=np.float32)
     for key, arr in arrays.items():
         kind = type(params[key])
         params[key] = kind(np.ascontiguousarray(arr).ravel())

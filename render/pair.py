@@ -121,9 +121,20 @@ class Renderer:
             tear_absorption=self.stim.spec.tear_absorption_per_mm,
         )
 
+    def hair_specs(self, frame):
+        """The hair curves of one image (:func:`render.hair.hair_specs`): the same in both
+        images of a pair; none for a face without hair."""
+        from render.hair import hair_specs
+
+        return hair_specs(frame.face)
+
     def scene_dict(self, frame, *, with_tear: bool = True) -> dict:
-        """The Mitsuba scene dict of one image (meshes built through the mesh adapter)."""
+        """The Mitsuba scene dict of one image (meshes built through the mesh adapter, hair
+        curves through :mod:`render.hair`)."""
+        from render.hair import build_hair_shapes
+
         shapes = build_shapes(self.shape_specs(frame, with_tear=with_tear))
+        shapes.update(build_hair_shapes(self.hair_specs(frame)))
         return scene_dict(self.stim.camera, self.stim.lights, self.settings, shapes)
 
     def render(self, frame, *, with_tear: bool) -> Image:

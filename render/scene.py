@@ -97,6 +97,8 @@ class ShapeSpec:
     attributes : dict[str, (n,) float] or None
     interior : dict or None
         A medium inside the closed mesh (subsurface skin, absorbing tear water).
+    uv : (n, 2) float or None
+        Texture coordinates (the scan-based head's eye shells, for their bitmap textures).
     """
 
     key: str
@@ -107,6 +109,7 @@ class ShapeSpec:
     bsdf: dict
     attributes: dict | None = None
     interior: dict | None = None
+    uv: np.ndarray | None = None
 
 
 def tear_key(name: str) -> str:
@@ -122,18 +125,30 @@ def shape_specs(face, *, tears=(), wetness=None, skin_model: str = "principled",
     per-vertex ``wetness`` (zeros where it is None). A pair's two images both use the wet-skin
     BSDF, the dry one with zero wetness, so that the skin's code path is the same in both.
     """
-    from fxgen.face.appearance import brow_density, lip_density
+    from fxgen.face.appearance import (
+        brow_density,
+        complexion_densities,
+        lip_density,
+        mucosa_density,
+    )
 
     skin = face.skin
     wet = (wetness is not None) if wet is None else bool(wet)
     brow, lip = brow_density(face), lip_density(face)
-    albedo_attr = None if (brow is None and lip is None) else materials.ALBEDO_ATTRIBUTE
+    complexion, mucosa = complexion_densities(face), mucosa_density(face)
+    from fxgen.face.hair import hair_groups, scalp_vertex_density
+
+    if "scalp" in hair_groups(face):  # the skin under short hair is not seen pale
+        complexion = {**(complexion or {}), "scalp": scalp_vertex_density(face)}
+    plain = brow is None and lip is None and complexion is None and mucosa is None
+    albedo_attr = None if plain else materials.ALBEDO_ATTRIBUTE
     skin_bsdf, skin_interior = materials.skin_material(
         face.skin_tone, skin_model, wet=wet, albedo_attribute=albedo_attr
     )
     attributes = {}
     if albedo_attr is not None:
-        attributes[albedo_attr] = materials.skin_albedo_map(face.skin_tone, brow, lip)
+        attributes[albedo_attr] = materials.skin_albedo_map(face.skin_tone, brow, lip,
+                                                            complexion=complexion, mucosa=mucosa)
     if wet:
         w = np.zeros(len(skin.vertices), np.float32) if wetness is None else wetness
         attributes["vertex_wetness"] = np.clip(np.asarray(w, np.float32), 0.0, 1.0)
@@ -144,10 +159,16 @@ def shape_specs(face, *, tears=(), wetness=None, skin_model: str = "principled",
     for name, mesh in tears:
         out.append(ShapeSpec(tear_key(name), f"tear_{name}", mesh.vertices, mesh.faces,
                              mesh.vertex_normals, materials.water_bsdf(), None, water_interior))
+    from render.eyes import part_textures
+
     for name, part in face.parts.items():
+        if part.material in materials.UNRENDERED_PART_MATERIALS:
+            continue  # lash cards, occlusion and lacrimal strips: kept on the face, not rendered
         mesh = part.mesh
+        textures, uv = part_textures(face, name)
         out.append(ShapeSpec("part_" + name.replace(".", "_"), name, mesh.vertices, mesh.faces,
-                             mesh.vertex_normals, materials.part_bsdf(part.material)))
+                             mesh.vertex_normals,
+                             materials.part_bsdf(part.material, textures=textures), uv=uv))
     return out
 
 
@@ -157,7 +178,7 @@ def build_shapes(specs) -> dict:
 
     return {
         s.key: to_mitsuba(s.name, s.vertices, s.faces, s.bsdf, normals=s.normals,
-                          attributes=s.attributes, interior=s.interior)
+                          attributes=s.attributes, interior=s.interior, uv=s.uv)
         for s in specs
     }
 

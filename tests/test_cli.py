@@ -81,14 +81,27 @@ def test04_unsupported_output_format_exit_2_nothing_written(tmp_path, capsys):
 
 def test05_shape_parameter_out_of_range_exit_2(tmp_path, capsys):
     out = tmp_path / "head.ply"
-    assert main(["face", "--param", "nose_length=1e6", "--out", str(out)]) == 2
+    assert main(["face", "--model", "procedural", "--param", "nose_length=1e6", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "nose_length" in err
     assert not out.exists()
 
 
+def test05b_face_options_name_the_model_they_need(tmp_path, capsys):
+    out = tmp_path / "head.ply"
+    assert main(["face", "--param", "nose_length=50", "--out", str(out)]) == 2
+    assert "--param sets the procedural head's shape: add --model procedural" in capsys.readouterr().err
+    assert main(["face", "--identity", "0=4", "--out", str(out)]) == 2
+    assert "--identity (key 'face.identity')" in capsys.readouterr().err
+    assert main(["face", "--identity", "45=1", "--out", str(out)]) == 2
+    assert "mode 45 is out of range (expected 0 to 39)" in capsys.readouterr().err
+    assert main(["face", "--model", "procedural", "--identity", "0=1", "--out", str(out)]) == 2
+    assert "drop --model procedural" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test06_unknown_shape_parameter_exit_2(tmp_path, capsys):
-    assert main(["face", "--param", "nose_lenght=1", "--out", str(tmp_path / "h.ply")]) == 2
+    assert main(["face", "--model", "procedural", "--param", "nose_lenght=1", "--out", str(tmp_path / "h.ply")]) == 2
     err = capsys.readouterr().err
     assert "nose_lenght" in err and "nose_length" in err
 
@@ -119,15 +132,15 @@ def test10_face_export_loads_back_with_its_landmarks(tmp_path, ext, capsys):
     """`fxgen face --out` then load_face on the file and its landmarks: the same skin, in order."""
     import numpy as np
 
+    from fxgen.face.ict import ict_head
     from fxgen.face.loading import load_face
-    from fxgen.face.procedural import procedural_head
 
     out = tmp_path / f"head{ext}"
-    assert main(["face", "--out", str(out)]) == 0
+    assert main(["face", "--seed", "3", "--out", str(out)]) == 0
     assert "skin vertices" in capsys.readouterr().out
     lm = out.with_name("head.landmarks.json")
     back = load_face(out, lm)
-    head = procedural_head()
+    head = ict_head(seed=3)
     assert np.array_equal(back.skin.faces, head.skin.faces)
     assert np.allclose(back.skin.vertices, head.skin.vertices, atol=1e-3)  # float32 in GLB/PLY
     for name, point in head.landmarks.items():

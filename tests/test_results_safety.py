@@ -190,7 +190,7 @@ def test08_bad_command_line_values(files, tmp_path, capsys):
         (["animate", spec, "--fps", "0"], "--fps 0.0: expected frames per second"),
         (["preview", "--time", "nan", "--tear", "shed"], "--time nan: expected a finite number"),
         (["face", "--seed", "-1", "--out", str(tmp_path / "o" / "h.ply")], "--seed (key 'face.seed')"),
-        (["face", "--param", "nose_length=99", "--out", str(tmp_path / "o" / "h.ply")],
+        (["face", "--model", "procedural", "--param", "nose_length=99", "--out", str(tmp_path / "o" / "h.ply")],
          "--param (key 'face.params')"),
     ):
         if cmd[0] != "face":

@@ -45,7 +45,12 @@ def _front_facing(face: Face) -> np.ndarray:
 
 def brow_density(face: Face, *, seed: int = 0) -> np.ndarray | None:
     """(n_skin,) eyebrow hair density in [0, 1] (read-only), or None if the face lacks the eye
-    corners; computed once per face."""
+    corners or has eyebrow hair strands (:func:`fxgen.face.hair.hair_groups`: then the brows
+    are hair, not paint); computed once per face."""
+    from fxgen.face.hair import hair_groups
+
+    if "brows" in hair_groups(face):
+        return None
     return face.memo(("brow_density", seed), lambda: _frozen(_brow_density(face, seed)))
 
 
@@ -106,3 +111,132 @@ def _lip_density(face: Face) -> np.ndarray | None:
     signed = np.maximum(np.abs(dy) - height, (np.abs(x) - 1.0) * w)
     depth_ok = v[:, 2] > min(left[2], right[2]) - 4.0
     return np.clip(_smooth_inside(signed, 1.0) * _front_facing(face) * depth_ok, 0.0, 1.0)
+
+
+# --- Complexion and mucosa of the scan-based head ---------------------------------------------
+#
+# Real skin is not one colour: the cheeks, the nose and the ears are redder (more superficial
+# blood), the skin under and around the eyes darker and more purple-brown (thin skin over the
+# orbicularis and its vessels, and more melanin), and the inside of the mouth and the
+# conjunctival pockets of the eye sockets are mucosa. Densities in [0, 1] per skin vertex, as
+# smooth functions of position relative to the landmarks, found on the face's rest shape (so
+# they stay with the skin when an expression moves it) and computed once per face. Only for the
+# scan-based head (``face.source == "ict"``): the procedural head and users' meshes keep their
+# look (these functions give None for them).
+
+#: The landmarks the complexion densities are placed from.
+COMPLEXION_LANDMARKS = ("cheek_l", "cheek_r", "nose_tip", "lower_eyelid_l", "lower_eyelid_r",
+                        *BROW_LANDMARKS)
+#: Names of the complexion densities, in the order :func:`complexion_densities` gives them.
+COMPLEXION_REGIONS = ("cheek", "nose", "ear", "periorbital", "lips")
+#: How deep into a socket (mm from its rim) the mucosa reaches full density.
+MUCOSA_RAMP_MM = 3.0
+
+
+def _gauss(v: np.ndarray, centre, sigma) -> np.ndarray:
+    d = (v - np.asarray(centre, float)) / np.asarray(sigma, float)
+    return np.exp(-0.5 * np.sum(d * d, axis=1))
+
+
+def complexion_densities(face: Face) -> dict[str, np.ndarray] | None:
+    """Per-region (n_skin,) densities in [0, 1] (read-only), by :data:`COMPLEXION_REGIONS`:
+
+    ``cheek``
+        A broad soft patch over each malar eminence: a Gaussian about the cheek landmark raised
+        3 mm, sigma 12 mm across and 9 mm up and down.
+    ``nose``
+        The nose tip and alae: a Gaussian about the nose tip, sigma 8 mm across, 7 mm up and
+        down, 10 mm deep.
+    ``ear``
+        The outer ears: where the skin stands out more than 27-33 mm (soft) beyond the outer
+        eye corners sideways, within a 36 x 26 mm (height x depth, half axes) ellipse about a
+        point 16 mm below the eye line and 88 mm behind the outer corners.
+    ``periorbital``
+        Around each eye (an ellipse about the corners' midpoint, 7 mm beyond the corners, 9 mm
+        above and 13 mm below, soft 5 mm edge) at 0.5, and the lower lid's hollow (a Gaussian
+        4 mm below the lower-eyelid landmark, sigma 9 x 4 mm) up to 1.
+    ``lips``
+        The vermilion (:func:`lip_density` of the rest shape; zeros without mouth corners),
+        for the scan-based head's redder lips on top of the renderer's general lip tint.
+
+    All but ``ear`` only on skin facing the front. None for a face that is not the scan-based
+    head or lacks :data:`COMPLEXION_LANDMARKS`.
+    """
+    rest = face.rest_face
+    if rest.source != "ict" or any(n not in rest.landmarks for n in COMPLEXION_LANDMARKS):
+        return None
+    return rest.memo(("complexion_densities",), lambda: _complexion(rest))
+
+
+def _complexion(face: Face) -> dict[str, np.ndarray]:
+    lm = face.landmarks
+    v = np.asarray(face.skin.vertices, dtype=np.float64)
+    front = _front_facing(face)
+    cheek = np.zeros(len(v))
+    ear = np.zeros(len(v))
+    peri = np.zeros(len(v))
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        c = lm[f"cheek_{side}"] + np.array([0.0, 3.0, 0.0])
+        cheek = np.maximum(cheek, _gauss(v, c, (12.0, 9.0, 14.0)))
+        inner, outer = lm[f"eye_inner_corner_{side}"], lm[f"eye_outer_corner_{side}"]
+        eye_y = 0.5 * (inner[1] + outer[1])
+        lateral = sign * v[:, 0] - abs(outer[0])
+        out_side = _smooth_inside(30.0 - lateral, 6.0)  # 1 beyond 33 mm, 0 inside 27 mm
+        ecy, ecz = eye_y - 16.0, outer[2] - 88.0
+        ell = np.hypot((v[:, 1] - ecy) / 36.0, (v[:, 2] - ecz) / 26.0)
+        ear = np.maximum(ear, out_side * _smooth_inside((ell - 1.0) * 20.0, 8.0))
+        mid = 0.5 * (inner + outer)
+        ax = 0.5 * abs(outer[0] - inner[0]) + 7.0
+        dy = v[:, 1] - mid[1]
+        ay = np.where(dy >= 0.0, 9.0, 13.0)
+        r = np.hypot((v[:, 0] - mid[0]) / ax, dy / ay)
+        near = np.abs(v[:, 2] - mid[2]) < 25.0
+        ring = 0.5 * _smooth_inside((r - 1.0) * min(ax, 9.0), 5.0) * near
+        hollow = _gauss(v[:, :2], lm[f"lower_eyelid_{side}"][:2] + np.array([0.0, -4.0]),
+                        (9.0, 4.0)) * near
+        peri = np.maximum(peri, np.maximum(ring, hollow))
+    nose = _gauss(v, lm["nose_tip"], (8.0, 7.0, 10.0))
+    lips = lip_density(face)
+    lips = np.zeros(len(v)) if lips is None else lips
+    out = {"cheek": cheek * front, "nose": nose * front, "ear": ear, "periorbital": peri * front,
+           "lips": lips}
+    return {k: _frozen(np.clip(d, 0.0, 1.0)) for k, d in out.items()}
+
+
+def mucosa_density(face: Face) -> np.ndarray | None:
+    """(n_skin,) density in [0, 1] (read-only) of mucosa: the scan-based head's mouth socket
+    and eye sockets (its model vertices 11248-14061), 0 at their rims rising smoothly to 1
+    :data:`MUCOSA_RAMP_MM` inside. Interpolated onto the refined skin by each fine vertex's
+    place on the model's surface. None for other faces (or a skin that is not the model's
+    refinement)."""
+    rest = face.rest_face
+    if rest.source != "ict":
+        return None
+    return rest.memo(("mucosa_density",), lambda: _frozen(_mucosa(rest)))
+
+
+def _mucosa(face: Face) -> np.ndarray | None:
+    from scipy.spatial import cKDTree
+
+    from fxgen.face.ict import load_model, refinement
+
+    model = load_model()
+    ref = refinement()
+    if len(ref.triangle) != len(face.skin.vertices):
+        return None
+    nv = model.skin_vertex_count
+    coarse_faces = model.skin_triangles()
+    socket = np.zeros(nv, bool)
+    for name in ("mouth_socket", "eye_socket_l", "eye_socket_r"):
+        v0, v1, _, _ = model.parts[name]
+        socket[v0:v1] = True
+    v = np.asarray(face.skin.vertices, dtype=np.float64)[:nv]  # fine vertex i < nv is coarse i
+    rim = np.unique(coarse_faces[socket[coarse_faces].any(axis=1)])
+    rim = rim[~socket[rim]]  # the face's vertices that the sockets share
+    dist = np.zeros(nv)
+    if len(rim):
+        dist[socket] = cKDTree(v[rim]).query(v[socket])[0]
+    s = np.clip(dist / MUCOSA_RAMP_MM, 0.0, 1.0)
+    coarse = np.where(socket, s * s * (3.0 - 2.0 * s), 0.0)
+    fine = (coarse[coarse_faces[ref.triangle]] * ref.bary).sum(axis=1)
+    return np.clip(fine, 0.0, 1.0)

@@ -42,17 +42,21 @@ LANDMARK_NAMES: tuple[str, ...] = (
 )
 
 #: Materials a part may name; the renderer maps each to a BSDF.
-PART_MATERIALS: tuple[str, ...] = ("sclera", "iris", "pupil", "cornea")
+PART_MATERIALS: tuple[str, ...] = (
+    "sclera", "iris", "pupil", "cornea",  # the procedural head's eyes
+    "eye_outer", "eye_inner", "teeth", "gums", "lacrimal", "eyelash", "eye_occlusion",  # ICT's
+)
 
 
 @dataclass(frozen=True, eq=False)
 class Part:
-    """A separate, closed mesh that belongs to the face (an eyeball's sclera, iris, cornea...).
+    """A separate mesh that belongs to the face (an eyeball's sclera, iris, cornea, the teeth...).
 
     Attributes
     ----------
     mesh : trimesh.Trimesh
-        Closed mesh in millimetres, world frame.
+        Mesh in millimetres, world frame: closed, except the open strips (lacrimal fluid,
+        eyelash cards, eye occlusion) of the scan-based head.
     material : str
         One of :data:`PART_MATERIALS`.
     """
@@ -77,9 +81,12 @@ class Face:
     skin_tone : float
         0 (very light) to 1 (very dark); the renderer turns it into an albedo.
     source : str
-        Where the face came from: ``"procedural"`` or the path of a user's mesh.
+        Where the face came from: ``"ict"``, ``"procedural"`` or the path of a user's mesh.
     params : Mapping[str, float]
         The parameters that built it (shape parameters and seed for a procedural head).
+    morphs : object or None
+        The face's blendshapes (:class:`fxgen.face.ict.Morphs`: ``names``, ``check(name)``,
+        ``skin_delta(weights)``, ``part_deltas(weights)``), or None for a face without any.
     """
 
     skin: trimesh.Trimesh
@@ -88,6 +95,7 @@ class Face:
     skin_tone: float = DEFAULT_SKIN_TONE
     source: str = "procedural"
     params: Mapping[str, float] = field(default_factory=dict)
+    morphs: object | None = None
 
     def __post_init__(self) -> None:
         lm = {k: np.asarray(v, dtype=np.float64).reshape(3) for k, v in self.landmarks.items()}
@@ -118,12 +126,20 @@ class Face:
                     f"lacks (it has: {have})"
                 )
 
-    def with_skin_vertices(self, vertices: np.ndarray) -> "Face":
-        """A copy whose skin has new vertex positions (same faces, same order)."""
+    def with_skin_vertices(self, vertices: np.ndarray, parts: Mapping | None = None) -> "Face":
+        """A copy whose skin has new vertex positions (same faces, same order), and whose parts
+        named in ``parts`` (name -> (n, 3) positions) have moved too."""
         skin = trimesh.Trimesh(
             vertices=np.asarray(vertices, dtype=np.float64), faces=self.skin.faces, process=False
         )
-        moved = Face(skin, self.landmarks, self.parts, self.skin_tone, self.source, self.params)
+        new_parts = dict(self.parts)
+        for name, pv in (parts or {}).items():
+            old = self.parts[name]
+            new_parts[name] = Part(trimesh.Trimesh(vertices=np.asarray(pv, np.float64),
+                                                   faces=old.mesh.faces, process=False),
+                                   old.material)
+        moved = Face(skin, self.landmarks, new_parts, self.skin_tone, self.source, self.params,
+                     self.morphs)
         object.__setattr__(moved, "_topology", self._topology)  # same faces: share what depends on them
         object.__setattr__(moved, "_rest", self.rest_face)
         return moved

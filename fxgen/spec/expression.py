@@ -48,12 +48,18 @@ from pydantic import Field, field_validator, model_validator
 
 from fxgen.errors import InputError
 from fxgen.spec._base import (
-    Model, Number, Seed, Vec3, preset_names, preset_path, read_toml, validate,
+    Model, Number, Seed, Vec3, describe_validation_error, preset_names, preset_path, read_toml,
+    validate,
 )
 
 __all__ = [
+    "ARKIT_NAMES",
+    "BLENDSHAPE_NAMES",
+    "BlendshapeLayer",
     "EYE_POUCH_GAMMA_MAX",
     "Expression",
+    "ExpressionRef",
+    "MAX_INTENSITY",
     "FOREHEAD_ALPHA_MAX",
     "Layer",
     "MAX_AMPLITUDE_MM",
@@ -63,9 +69,11 @@ __all__ = [
     "SIDES",
     "Schedule",
     "Term",
+    "arkit_to_blendshapes",
     "combine_layers",
     "expression_names",
     "load_expression",
+    "read_arkit_track",
     "smootherstep",
 ]
 
@@ -127,6 +135,167 @@ PATTERN_PARAMETERS: dict[str, dict[str, ParamRange]] = {
     "dimple": {},
     "eye_pouch": {"alpha": _ANY, "beta": _ANY, "gamma": ParamRange(0.0, EYE_POUCH_GAMMA_MAX)},
 }
+
+
+#: The scan-based head's blendshapes (ICT-FaceKit: ARKit's names with ``_L``/``_R`` for the
+#: subject's left and right, plus ``cheekRaiser_L/_R`` and ``PupilDilate_L/_R``), in the model's
+#: order. A blendshape layer's weights name these.
+BLENDSHAPE_NAMES: tuple[str, ...] = (
+    "browDown_L", "browDown_R", "browInnerUp_L", "browInnerUp_R", "browOuterUp_L",
+    "browOuterUp_R", "cheekPuff_L", "cheekPuff_R", "cheekSquint_L", "cheekSquint_R",
+    "eyeBlink_L", "eyeBlink_R", "eyeLookDown_L", "eyeLookDown_R", "eyeLookIn_L", "eyeLookIn_R",
+    "eyeLookOut_L", "eyeLookOut_R", "eyeLookUp_L", "eyeLookUp_R", "eyeSquint_L", "eyeSquint_R",
+    "eyeWide_L", "eyeWide_R", "jawForward", "jawLeft", "jawOpen", "jawRight", "mouthClose",
+    "mouthDimple_L", "mouthDimple_R", "mouthFrown_L", "mouthFrown_R", "mouthFunnel", "mouthLeft",
+    "mouthLowerDown_L", "mouthLowerDown_R", "mouthPress_L", "mouthPress_R", "mouthPucker",
+    "mouthRight", "mouthRollLower", "mouthRollUpper", "mouthShrugLower", "mouthShrugUpper",
+    "mouthSmile_L", "mouthSmile_R", "mouthStretch_L", "mouthStretch_R", "mouthUpperUp_L",
+    "mouthUpperUp_R", "noseSneer_L", "noseSneer_R", "cheekRaiser_L", "cheekRaiser_R",
+    "PupilDilate_L", "PupilDilate_R",
+)
+#: Largest blendshape weight a preset or a track may give at intensity 1 (0 is the neutral
+#: face, 1 the shape as the model's artists sculpted it).
+MAX_WEIGHT: float = 1.0
+#: Largest expression intensity: it scales blendshape weights and wrinkle amplitudes, so 1.5
+#: drives a shape half again past its sculpted extreme (an exaggeration, asked for explicitly).
+MAX_INTENSITY: float = 1.5
+
+
+def _arkit_names() -> dict[str, tuple[str, ...]]:
+    """ARKit's 52 blendshape names (``eyeBlinkLeft`` ...) -> the blendshapes they drive."""
+    out: dict[str, tuple[str, ...]] = {}
+    for name in BLENDSHAPE_NAMES:
+        if name.startswith(("cheekRaiser", "PupilDilate")):
+            continue
+        if name.endswith(("_L", "_R")):
+            base, side = name[:-2], name[-1]
+            if base in ("browInnerUp", "cheekPuff"):  # one shape per side here, one in ARKit
+                out[base] = out.get(base, ()) + (name,)
+            else:
+                out[base + ("Left" if side == "L" else "Right")] = (name,)
+        else:
+            out[name] = (name,)
+    out["tongueOut"] = ()  # the model has no tongue shape: read and ignored
+    return out
+
+
+#: ARKit's 52 names (the columns of a face-capture track) and the blendshapes each drives.
+ARKIT_NAMES: dict[str, tuple[str, ...]] = _arkit_names()
+
+
+def arkit_to_blendshapes(column: str) -> tuple[str, ...] | None:
+    """The blendshapes an ARKit column drives (its first letter in either case, as phone apps
+    export ``EyeBlinkLeft``); None for a column that is not an ARKit blendshape."""
+    if not column:
+        return None
+    return ARKIT_NAMES.get(column[0].lower() + column[1:])
+
+
+@dataclass(frozen=True)
+class ArkitTrack:
+    """An ARKit weight track: sample times (s, from 0, increasing) and per blendshape its
+    weights there (the ARKit columns mapped to :data:`BLENDSHAPE_NAMES`)."""
+
+    times: tuple[float, ...]
+    weights: dict[str, tuple[float, ...]]
+    path: str
+
+    def at(self, time: float) -> dict[str, float]:
+        """Weights at ``time`` s (linear between samples, held before the first and after the
+        last)."""
+        ts = self.times
+        if time <= ts[0]:
+            return {k: v[0] for k, v in self.weights.items()}
+        if time >= ts[-1]:
+            return {k: v[-1] for k, v in self.weights.items()}
+        import bisect
+
+        j = bisect.bisect_right(ts, time)
+        a = (time - ts[j - 1]) / (ts[j] - ts[j - 1])
+        return {k: v[j - 1] + a * (v[j] - v[j - 1]) for k, v in self.weights.items()}
+
+
+def _timecode_seconds(text: str, fps: float) -> float:
+    """``HH:MM:SS:FF`` or ``HH:MM:SS:FF.fff`` (frames, with a fraction) at ``fps``."""
+    hh, mm, ss, ff = text.strip().split(":")
+    return int(hh) * 3600 + int(mm) * 60 + int(ss) + float(ff) / fps
+
+
+def read_arkit_track(path, fps: float | None = None) -> ArkitTrack:
+    """Read an ARKit blendshape track: a CSV with a header row naming ARKit's blendshapes
+    (``eyeBlinkLeft`` or ``EyeBlinkLeft``, as face-capture apps export them; other columns such
+    as ``BlendShapeCount`` or head angles are ignored) and one row per frame.
+
+    Time comes from a ``time`` column (seconds), else from a ``Timecode`` column
+    (``HH:MM:SS:FF[.fff]``, needs ``fps``), else from the row number at ``fps``; times are made
+    to start at 0. Weights must lie in [0, 1].
+
+    Raises
+    ------
+    InputError
+        An unreadable file, no ARKit column, a missing ``fps``, a non-number or out-of-range
+        weight, or times that do not increase; the message names the file, row and column.
+    """
+    import csv
+
+    where = str(path)
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"cannot read ARKit track {where!r}: {err}") from None
+    if len(rows) < 2:
+        raise InputError(f"ARKit track {where!r}: expected a header row and at least one frame")
+    header = [h.strip() for h in rows[0]]
+    columns = {i: arkit_to_blendshapes(h) for i, h in enumerate(header)}
+    columns = {i: t for i, t in columns.items() if t is not None}
+    if not columns:
+        raise InputError(f"ARKit track {where!r}: no column names an ARKit blendshape (expected "
+                         "e.g. eyeBlinkLeft, jawOpen, mouthSmileLeft)")
+    lower = [h.lower() for h in header]
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise InputError(f"ARKit track {where!r}: track_fps must be a positive number, got {fps!r}")
+    times: list[float] = []
+    values: dict[int, list[float]] = {i: [] for i in columns}
+    for r, row in enumerate(rows[1:], start=2):
+        if not any(cell.strip() for cell in row):
+            continue
+        if len(row) < len(header):
+            raise InputError(f"ARKit track {where!r}: row {r} has {len(row)} cells, the header "
+                             f"{len(header)}")
+        if "time" not in lower and fps is None:
+            what = "its Timecode column needs" if "timecode" in lower else "no time column: give"
+            raise InputError(f"ARKit track {where!r}: {what} the frame rate: give track_fps")
+        try:
+            if "time" in lower:
+                t = float(row[lower.index("time")])
+            elif "timecode" in lower:
+                t = _timecode_seconds(row[lower.index("timecode")], fps)
+            else:
+                t = len(times) / fps
+        except ValueError:
+            raise InputError(f"ARKit track {where!r}: row {r}: bad time "
+                             f"{row[lower.index('time') if 'time' in lower else 0]!r}") from None
+        if not math.isfinite(t) or (times and t <= times[-1]):
+            raise InputError(f"ARKit track {where!r}: row {r}: time {t!r} does not increase")
+        times.append(t)
+        for i in columns:
+            try:
+                v = float(row[i])
+            except ValueError:
+                v = math.nan
+            if not (math.isfinite(v) and 0.0 <= v <= MAX_WEIGHT):
+                raise InputError(f"ARKit track {where!r}: row {r}, column {header[i]!r}: "
+                                 f"{row[i]!r} is not a weight in [0, {MAX_WEIGHT:g}]")
+            values[i].append(v)
+    if not times:
+        raise InputError(f"ARKit track {where!r}: expected at least one frame")
+    t0 = times[0]
+    weights: dict[str, tuple[float, ...]] = {}
+    for i, names in columns.items():
+        for name in names:
+            weights[name] = tuple(values[i])
+    return ArkitTrack(tuple(t - t0 for t in times), weights, where)
 
 
 def smootherstep(s: float) -> float:
@@ -328,6 +497,74 @@ class Layer(Model):
         return type(self).model_validate({**self.model_dump(), **changes})
 
 
+def _check_weights(v: dict) -> dict:
+    for name, w in v.items():
+        if name not in BLENDSHAPE_NAMES:
+            raise ValueError(f"unknown blendshape {name!r}; valid names: "
+                             + ", ".join(BLENDSHAPE_NAMES))
+        if not 0.0 <= w <= MAX_WEIGHT:
+            raise ValueError(f"blendshape weight {name} = {w!r} is outside [0, {MAX_WEIGHT:g}]")
+    return dict(sorted(v.items()))
+
+
+class BlendshapeLayer(Model):
+    """Movement: blendshape weights (FACS action units as the scan-based head's shapes), over
+    time by a schedule or an ARKit track, composed with the pattern layers in one deformation
+    (see :mod:`fxgen.frames`).
+
+    The weights at animation time ``t`` are ``scale * (envelope(t) * weights + track(t - onset))``
+    (the schedule's envelope, :meth:`Schedule.envelope`; a track's samples held before its first
+    and after its last; the schedule's ``rate`` and ``t0`` are unused here).
+
+    Attributes
+    ----------
+    name : str
+        Unique name (messages, manifests).
+    weights : mapping of str to float
+        Blendshape name (:data:`BLENDSHAPE_NAMES`) -> weight in [0, :data:`MAX_WEIGHT`].
+    schedule : Schedule
+        Onset, ramp, hold and release of the weights (the same schedule as a pattern layer's).
+    track : str or None
+        An ARKit weight track (CSV, :func:`read_arkit_track`); a relative path is from the
+        preset's folder.
+    track_fps : float or None
+        The track's frame rate, where its time comes from a Timecode or the row number.
+    track_sha256 : str or None
+        The track file's checksum (set when it is loaded; part of the stimulus id).
+    scale : float
+        The expression's intensity (set by :func:`load_expression`), in [0, :data:`MAX_INTENSITY`].
+    """
+
+    name: str = Field(min_length=1)
+    weights: dict[str, Number] = Field(default_factory=dict)
+    schedule: Schedule = Field(default_factory=Schedule)
+    track: str | None = None
+    track_fps: Number | None = Field(default=None, gt=0.0)
+    track_sha256: str | None = None
+    scale: Number = Field(1.0, ge=0.0, le=MAX_INTENSITY)
+
+    @field_validator("weights")
+    @classmethod
+    def _weights(cls, v: dict) -> dict:
+        return _check_weights(v)
+
+    @model_validator(mode="after")
+    def _something(self) -> "BlendshapeLayer":
+        if not self.weights and self.track is None:
+            raise ValueError("a blendshape layer needs weights or a track")
+        return self
+
+    def static_weights(self, time: float) -> dict[str, float]:
+        """The schedule part of the weights at ``time`` (the track's part is added by the
+        frame source, which reads the track)."""
+        w = self.schedule.envelope(time) * self.scale
+        return {k: w * v for k, v in self.weights.items()} if w > 0.0 else {}
+
+    def active(self, time: float) -> bool:
+        """Whether the layer moves the face at ``time`` (a track always does)."""
+        return self.scale > 0.0 and (self.track is not None or self.schedule.envelope(time) > 0)
+
+
 class _LayerEntry(Layer):
     """A layer as a preset file writes it: optionally for both sides, ``{side}`` in its names."""
 
@@ -362,7 +599,20 @@ class _LayerEntry(Layer):
 class _ExpressionFile(Model):
     description: str = ""
     include: tuple[str, ...] = ()
+    #: FACS action units the preset stands for (documentation: shown by ``fxgen expressions``).
+    action_units: tuple[str, ...] = ()
+    #: True for the preset of the face at rest: the one preset allowed no layers.
+    neutral: bool = False
+    blendshapes: tuple[BlendshapeLayer, ...] = ()
     layers: tuple[_LayerEntry, ...] = ()
+
+
+class ExpressionRef(Model):
+    """An expression as a stimulus names it with an intensity: ``{ preset = "sad",
+    intensity = 0.5 }`` (a bare name is intensity 1)."""
+
+    preset: str = Field(min_length=1)
+    intensity: Number = Field(1.0, ge=0.0, le=MAX_INTENSITY)
 
 
 class Expression(Model):
@@ -374,15 +624,31 @@ class Expression(Model):
         The preset name (the file's stem).
     description : str
     layers : tuple of Layer
-        Included presets' layers first, then the file's own, sides expanded (l then r).
+        Included presets' pattern layers first, then the file's own, sides expanded (l then r),
+        amplitudes times ``intensity`` (none at intensity 0).
     source : str
         The file it came from.
+    blendshapes : tuple of BlendshapeLayer
+        Included presets' blendshape layers first, then the file's own, ``scale`` =
+        ``intensity`` (none at intensity 0).
+    action_units : tuple of str
+        The FACS action units the preset stands for (its own and its includes').
+    intensity : float
+        One number for the whole preset, in [0, :data:`MAX_INTENSITY`]: 0 is the neutral face.
     """
 
     name: str
     description: str = ""
     layers: tuple[Layer, ...]
     source: str = ""
+    blendshapes: tuple[BlendshapeLayer, ...] = ()
+    action_units: tuple[str, ...] = ()
+    intensity: Number = 1.0
+
+    @property
+    def label(self) -> str:
+        """The name, with ``@intensity`` where it is not 1."""
+        return self.name if self.intensity == 1.0 else f"{self.name}@{self.intensity:g}"
 
 
 def expression_names(folder: Path | None = None) -> list[str]:
@@ -390,55 +656,102 @@ def expression_names(folder: Path | None = None) -> list[str]:
     return preset_names("expressions", folder)
 
 
-def _load(path: Path, stack: tuple[Path, ...]) -> tuple[str, list[Layer]]:
+def _track(layer: BlendshapeLayer, i: int, path: Path) -> BlendshapeLayer:
+    """The layer with its track's path made absolute, read once to check it, and fingerprinted."""
+    if layer.track is None:
+        return layer
+    from fxgen.fileio import file_sha256
+
+    track = Path(layer.track)
+    track = track if track.is_absolute() else path.parent / track
+    if not track.is_file():
+        raise InputError(f"{path}: key 'blendshapes.{i}.track': no such file {str(track)!r} "
+                         "(expected an ARKit weight track, CSV)")
+    try:
+        read_arkit_track(track, layer.track_fps)
+    except InputError as err:
+        raise InputError(f"{path}: key 'blendshapes.{i}.track': {err}") from None
+    return layer.model_copy(update={"track": str(track), "track_sha256": file_sha256(track)})
+
+
+def _load(path: Path, stack: tuple[Path, ...]):
     key = path.resolve()
     if key in stack:
         chain = " -> ".join(p.stem for p in stack + (key,))
         raise InputError(f"{path}: include cycle: {chain}")
     model = validate(_ExpressionFile, read_toml(path), str(path))
     layers: list[Layer] = []
+    shapes: list[BlendshapeLayer] = []
+    units: list[str] = []
     for j, inc in enumerate(model.include):
         inc_path = path.parent / f"{inc}.toml"
         if not inc_path.is_file():
             valid = ", ".join(expression_names(path.parent)) or "none"
             raise InputError(
                 f"{path}: key 'include.{j}': unknown expression preset {inc!r}; valid: {valid}")
-        layers.extend(_load(inc_path, stack + (key,))[1])
+        _, inc_layers, inc_shapes, inc_units = _load(inc_path, stack + (key,))
+        layers.extend(inc_layers)
+        shapes.extend(inc_shapes)
+        units.extend(u for u in inc_units if u not in units)
     for i, entry in enumerate(model.layers):
         try:
             layers.extend(entry.expand())
         except ValueError as err:  # the only thing expanding can find: {side} without sides
             raise InputError(f"{path}: key 'layers.{i}.name': {err}") from None
-    if not layers:
-        raise InputError(f"{path}: the expression has no layers (add [[layers]] or include)")
-    names = [la.name for la in layers]
+    shapes.extend(_track(b, i, path) for i, b in enumerate(model.blendshapes))
+    units.extend(u for u in model.action_units if u not in units)
+    if model.neutral and (layers or shapes):
+        raise InputError(f"{path}: key 'neutral': a neutral preset has no layers, blendshapes or "
+                         "includes with layers")
+    if not layers and not shapes and not model.neutral:
+        raise InputError(f"{path}: the expression has no layers (add [[layers]], [[blendshapes]] "
+                         "or include)")
+    names = [la.name for la in layers] + [b.name for b in shapes]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise InputError(f"{path}: repeated layer name(s): {', '.join(dup)}")
-    return model.description, layers
+    return model.description, layers, shapes, units
 
 
-def load_expression(name_or_path) -> Expression:
-    """An expression preset by name (``scenes/expressions/<name>.toml``) or from a TOML file.
+def load_expression(name_or_path, intensity: float = 1.0) -> Expression:
+    """An expression preset by name (``scenes/expressions/<name>.toml``) or from a TOML file,
+    at ``intensity`` (0 .. :data:`MAX_INTENSITY`): the pattern layers' amplitudes and the
+    blendshape layers' weights are scaled by it, and at 0 no layer is left (the neutral face).
 
     Raises
     ------
     InputError
-        Unknown preset (the message lists the valid ones), unreadable file, or a bad key (the
-        message names the file and the key).
+        Unknown preset (the message lists the valid ones), unreadable file, a bad key (the
+        message names the file and the key), or an intensity out of range.
     """
     path = preset_path("expressions", name_or_path)
-    description, layers = _load(path, ())
+    if (isinstance(intensity, bool) or not isinstance(intensity, (int, float))
+            or not math.isfinite(intensity) or not 0.0 <= intensity <= MAX_INTENSITY):
+        raise InputError(f"expression {path.stem!r}: intensity {intensity!r} is outside "
+                         f"[0, {MAX_INTENSITY:g}] (0 is the neutral face, 1 the preset as written)")
+    description, layers, shapes, units = _load(path, ())
+    intensity = float(intensity)
+    if intensity == 0.0:
+        layers, shapes = [], []
+    elif intensity != 1.0:
+        try:
+            layers = [la.with_options(amplitude_mm=la.amplitude_mm * intensity) for la in layers]
+        except ValueError as err:
+            raise InputError(f"expression {path.stem!r} at intensity {intensity:g}: "
+                             f"{describe_validation_error(err)}") from None
+        shapes = [b.model_copy(update={"scale": intensity}) for b in shapes]
     return Expression(name=path.stem, description=description, layers=tuple(layers),
-                      source=str(path))
+                      source=str(path), blendshapes=tuple(shapes), action_units=tuple(units),
+                      intensity=intensity)
 
 
-def combine_layers(expressions: Sequence[Expression]) -> tuple[Layer, ...]:
-    """All layers of several expressions, in order; a layer name used twice is an error."""
-    layers: list[Layer] = []
+def combine_layers(expressions: Sequence[Expression], attribute: str = "layers") -> tuple:
+    """All layers (``attribute="blendshapes"``: all blendshape layers) of several expressions,
+    in order; a layer name used twice is an error."""
+    layers: list = []
     seen: dict[str, str] = {}
     for ex in expressions:
-        for la in ex.layers:
+        for la in getattr(ex, attribute):
             if la.name in seen:
                 raise InputError(
                     f"layer {la.name!r} is in both expression {seen[la.name]!r} and {ex.name!r}; "

@@ -1,14 +1,21 @@
-"""Faces as data: the built-in head's shape parameters, or a mesh a user brings.
+"""Faces as data: the scan-based default head, the procedural head, or a mesh a user brings.
 
-:class:`FaceSpec` is a stimulus's ``[face]`` table: the procedural head (``seed`` draws an
-identity, ``params`` set shape parameters by name) or ``mesh`` + ``landmarks`` files. Parameter
-names and ranges are checked here, before any geometry is built.
+:class:`FaceSpec` is a stimulus's ``[face]`` table:
+
+* ``model = "ict"`` (the default): ICT-FaceKit's scan-based head (:mod:`fxgen.face.ict`);
+  ``seed`` draws an identity from its shape modes, ``identity`` sets mode weights by index;
+* ``model = "procedural"``: the parametric head built from scratch; ``seed`` draws its shape
+  parameters, ``params`` set them by name;
+* ``mesh`` + ``landmarks`` files of the user's own.
+
+Names, indices and ranges are checked here, before any geometry is built.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -18,7 +25,13 @@ from fxgen.fileio import file_sha256
 from fxgen.spec._base import Model, Number, Seed, existing_file
 
 __all__ = [
+    "FACE_MODELS",
     "FaceSpec",
+    "HAIR_GROUPS",
+    "ICT_DATA_SHA256",
+    "ICT_GEOMETRY_VERSION",
+    "IDENTITY_LIMIT",
+    "IDENTITY_MODES",
     "PROCEDURAL_GEOMETRY_VERSION",
     "SHAPE_PARAMETERS",
     "ShapeParameter",
@@ -29,6 +42,22 @@ __all__ = [
 #: Bumped whenever the procedural head's construction changes (the head cache and image ids
 #: include it).
 PROCEDURAL_GEOMETRY_VERSION = 2
+#: The built-in face models: the scan-based default and the procedural fallback.
+FACE_MODELS = ("ict", "procedural")
+#: SHA-256 of ``fxgen/data/ict_facekit.npz`` as ``tools/convert_ict_facekit.py`` writes it
+#: (checked when the data are loaded; part of every ICT face's id).
+ICT_DATA_SHA256 = "7216bf4cdc0497e3886756f09e46a3fd25b0ce2b1f3eb4abdf7677421330eb3d"
+#: Bumped whenever what :func:`fxgen.face.ict.ict_head` builds from the data changes.
+ICT_GEOMETRY_VERSION = 1
+#: Bumped whenever the hair strands' construction changes (part of every ICT face's id).
+HAIR_VERSION = 1
+#: Identity modes the ICT data carry (the leading 40 of the model's 100 PCA modes).
+IDENTITY_MODES = 40
+#: The scan-based head's hair, as Mitsuba curves (:mod:`fxgen.face.hair`): all by default.
+HAIR_GROUPS: tuple[str, ...] = ("brows", "lashes", "scalp")
+#: Largest magnitude of an identity weight (the modes' weights are N(0, 1): 3 standard
+#: deviations).
+IDENTITY_LIMIT = 3.0
 
 
 @dataclass(frozen=True)
@@ -97,14 +126,23 @@ def check_shape_parameters(params) -> dict[str, float]:
 
 
 class FaceSpec(Model):
-    """The face: the procedural head (``seed`` + ``params``) or a user mesh with landmarks.
+    """The face: a built-in head (``model``, ``seed``, ``identity`` or ``params``) or a user
+    mesh with landmarks.
 
     Attributes
     ----------
+    model : str
+        ``"ict"`` (default, the scan-based head) or ``"procedural"``; ignored with ``mesh``.
     seed : int or None
-        Draws an identity of the procedural head (None: the average head).
+        Draws an identity (None: the model's average head).
+    identity : list of float
+        ICT identity weights by mode index (at most :data:`IDENTITY_MODES`, each in
+        ``[-IDENTITY_LIMIT, IDENTITY_LIMIT]``); they replace the seed's draws for those modes.
     params : mapping of str to float
         Shape parameters of the procedural head (:data:`SHAPE_PARAMETERS`), each in its range.
+    hair : list of str or None
+        The ICT head's hair groups (:data:`HAIR_GROUPS`; None: all of them; ``[]``: none, a
+        bald head with painted brows).
     skin_tone : float or None
         0 (very light) to 1 (very dark); None: drawn from the seed, or
         :data:`fxgen.constants.DEFAULT_SKIN_TONE`.
@@ -113,8 +151,11 @@ class FaceSpec(Model):
         is from the spec file's folder).
     """
 
+    model: Literal["ict", "procedural"] = "ict"
     seed: Seed | None = None
+    identity: tuple[Number, ...] = Field(default=(), max_length=IDENTITY_MODES)
     params: dict[str, Number] = Field(default_factory=dict)
+    hair: tuple[Literal["brows", "lashes", "scalp"], ...] | None = None
     skin_tone: Number | None = Field(default=None, ge=0.0, le=1.0)
     mesh: str | None = None
     landmarks: str | None = None
@@ -127,10 +168,30 @@ class FaceSpec(Model):
         except InputError as err:
             raise ValueError(str(err)) from None
 
+    @field_validator("identity")
+    @classmethod
+    def _identity(cls, v: tuple) -> tuple:
+        for k, w in enumerate(v):
+            if abs(w) > IDENTITY_LIMIT:
+                raise ValueError(f"identity[{k}] = {w!r} is outside the model's range "
+                                 f"[-{IDENTITY_LIMIT:g}, {IDENTITY_LIMIT:g}] (its weights are "
+                                 "N(0, 1))")
+        return v
+
     @model_validator(mode="after")
     def _one_source(self) -> "FaceSpec":
-        if self.mesh is not None and (self.seed is not None or self.params):
-            raise ValueError("give either mesh (+ landmarks) or seed/params, not both")
+        if self.mesh is not None and (self.seed is not None or self.params or self.identity):
+            raise ValueError("give either mesh (+ landmarks) or seed/identity/params, not both")
+        if self.mesh is None and self.params and self.model != "procedural":
+            raise ValueError("params are the procedural head's shape parameters: add "
+                             "model = \"procedural\" (the default ICT head takes seed and identity)")
+        if self.hair is not None and (self.model != "ict" or self.mesh is not None):
+            raise ValueError("hair is the ICT head's (brows, lashes, scalp as curves); the "
+                             "procedural head and user meshes have none")
+        if self.hair is not None and len(set(self.hair)) != len(self.hair):
+            raise ValueError(f"repeated hair group in {list(self.hair)!r}")
+        if self.identity and self.model != "ict":
+            raise ValueError("identity weights are the ICT head's: they need model = \"ict\"")
         if self.landmarks is not None and self.mesh is None:
             raise ValueError("landmarks needs mesh")
         return self
@@ -147,6 +208,12 @@ class FaceSpec(Model):
 def resolve_face(spec: FaceSpec, base_dir, where: str) -> tuple[FaceSpec, dict]:
     """The face spec with its files checked and made absolute, and its record for an id: the
     procedural head's parameters and construction version, or the files' checksums."""
+    if spec.mesh is None and spec.model == "ict":
+        hair = list(HAIR_GROUPS if spec.hair is None else spec.hair)
+        return spec, {"kind": "ict", "seed": spec.seed, "identity": list(spec.identity),
+                      "hair": hair, "hair_version": HAIR_VERSION,
+                      "skin_tone": spec.skin_tone, "data_sha256": ICT_DATA_SHA256,
+                      "geometry_version": ICT_GEOMETRY_VERSION}
     if spec.mesh is None:
         return spec, {"kind": "procedural", "seed": spec.seed,
                       "params": dict(sorted(spec.params.items())), "skin_tone": spec.skin_tone,

@@ -28,7 +28,9 @@ from fxgen.fileio import file_sha256
 from fxgen.spec._base import (
     Color, Model, Seed, existing_file, merge, read_toml, stable_hash, validate,
 )
-from fxgen.spec.expression import Expression, Layer, combine_layers, load_expression
+from fxgen.spec.expression import (
+    BlendshapeLayer, Expression, ExpressionRef, Layer, combine_layers, load_expression,
+)
 from fxgen.spec.face import FaceSpec, resolve_face
 from fxgen.spec.scene import (
     CameraPreset, LightRig, RenderSettings, check_film_memory, load_preset,
@@ -63,8 +65,8 @@ class StimulusSpec(Model):
     description: str = ""
     face: FaceSpec = Field(default_factory=FaceSpec)
     #: Expression preset names (``scenes/expressions``) or TOML files (relative to the spec's
-    #: folder); their layers combine.
-    expressions: tuple[str, ...] = ()
+    #: folder), or tables ``{ preset = NAME, intensity = X }``; their layers combine.
+    expressions: tuple[str | dict[str, Any], ...] = ()
     #: Tear preset names (``scenes/tears``), TOML files, or tear tables (``kind`` = drip, shed or
     #: mesh).
     tears: tuple[str | dict[str, Any], ...] = ()
@@ -119,7 +121,9 @@ class ResolvedStimulus:
         Set when the face is given in code (tests, benchmarks) instead of by ``face``.
     expressions : tuple of Expression
     layers : tuple of Layer
-        The expressions' layers combined, in order.
+        The expressions' pattern layers combined, in order.
+    blendshapes : tuple of BlendshapeLayer
+        The expressions' blendshape layers combined, in order.
     tears : tuple of DripTear, ShedTear or MeshTear
         Mesh tears with absolute paths.
     camera, lights, settings : CameraPreset, LightRig, RenderSettings
@@ -145,6 +149,7 @@ class ResolvedStimulus:
     settings: RenderSettings
     full: dict = field(default_factory=dict)
     labels: dict = field(default_factory=dict)
+    blendshapes: tuple[BlendshapeLayer, ...] = ()
 
     @property
     def id(self) -> str:
@@ -168,8 +173,15 @@ class ResolvedStimulus:
                 if w > 0.0:
                     states.append({"layer": layer.model_dump(mode="json"), "envelope": w,
                                    "paper_t": layer.schedule.paper_t(time)})
+            for shape in expr.blendshapes:
+                if shape.active(time):
+                    state = {"blendshape": shape.model_dump(mode="json"),
+                             "envelope": shape.schedule.envelope(time)}
+                    if shape.track is not None:
+                        state["time"] = float(time)
+                    states.append(state)
             if states:
-                out.append({"name": expr.name, "layers": states})
+                out.append({"name": expr.label, "layers": states})
         return out
 
     def image_key(self, time: float, with_tear: bool) -> dict:
@@ -204,7 +216,7 @@ class ResolvedStimulus:
         only those moving the face then, or ``neutral``) and the tears (none without)."""
         if with_tear:
             return {"expressions": self.labels.get("expressions", "+".join(
-                e.name for e in self.expressions) or "neutral"),
+                e.label for e in self.expressions) or "neutral"),
                 "tears": self.labels.get("tears", "+".join(t.label for t in self.tears))}
         moving = [e["name"] for e in self._active_expressions(time)]
         return {"expressions": "+".join(moving) or "neutral", "tears": ""}
@@ -326,13 +338,20 @@ def resolve(spec: StimulusSpec, *, base_dir=None, source: str = "<inline>", name
         tears.append(tear)
         tear_records.append(record)
     expressions = []
-    for i, expr_name in enumerate(spec.expressions):
+    for i, entry in enumerate(spec.expressions):
+        key = f"expressions[{i}]"
+        ref = (ExpressionRef(preset=entry) if isinstance(entry, str)
+               else validate(ExpressionRef, dict(entry), source, key))
         try:
-            expressions.append(load_expression(_preset_or_file(expr_name, base_dir)))
+            expressions.append(load_expression(_preset_or_file(ref.preset, base_dir),
+                                               ref.intensity))
         except InputError as err:
-            raise InputError(f"{source}: key 'expressions[{i}]': {err}") from None
+            raise InputError(f"{source}: key {key!r}: {err}") from None
     try:
         layers = combine_layers(expressions)
+        blendshapes = combine_layers(expressions, "blendshapes")
+        combine_layers([e.model_copy(update={"layers": e.layers + e.blendshapes})
+                        for e in expressions])
     except InputError as err:
         raise InputError(f"{source}: key 'expressions': {err}") from None
     full = {
@@ -341,7 +360,9 @@ def resolve(spec: StimulusSpec, *, base_dir=None, source: str = "<inline>", name
         "camera": {"preset": cam_name, **camera.model_dump(mode="json")},
         "lights": {"preset": rig_name, **rig_record},
         "render": {"preset": set_name, **settings.model_dump(mode="json")},
-        "expressions": [{"name": e.name, "layers": [la.model_dump(mode="json") for la in e.layers]}
+        "expressions": [{"name": e.name, "intensity": e.intensity,
+                         "layers": [la.model_dump(mode="json") for la in e.layers],
+                         "blendshapes": [b.model_dump(mode="json") for b in e.blendshapes]}
                         for e in expressions],
         "tears": tear_records,
     }
@@ -353,7 +374,7 @@ def resolve(spec: StimulusSpec, *, base_dir=None, source: str = "<inline>", name
         spec=spec, source=source, base_dir=base_dir, name=name, face=face,
         face_fingerprint=face_fingerprint, expressions=tuple(expressions), layers=layers,
         tears=tuple(tears), camera=camera, lights=rig, settings=settings, full=full,
-        labels=dict(labels or {}))
+        labels=dict(labels or {}), blendshapes=blendshapes)
 
 
 def parse_spec(data: dict, where: str, overrides: dict | None = None) -> StimulusSpec:

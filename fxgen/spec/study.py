@@ -16,7 +16,7 @@ from typing import Any
 
 from pydantic import Field, field_validator
 
-from fxgen.spec._base import Model, merge, read_toml, validate
+from fxgen.spec._base import Model, merge, read_toml, stable_hash, validate
 from fxgen.spec.stimulus import ResolvedStimulus, StimulusSpec, resolve
 
 __all__ = ["Factors", "StudySpec", "StudyStimulus", "expand", "load_study", "resolve_study"]
@@ -29,8 +29,9 @@ class Factors(Model):
     #: Face tables as in a stimulus spec's ``[face]`` (``seed``, ``skin_tone``, ``params`` or
     #: ``mesh`` + ``landmarks``); the default is the average head.
     faces: tuple[dict[str, Any], ...] = ({},)
-    #: Expression lists (each a list of presets); ``[]`` is the neutral face.
-    expressions: tuple[tuple[str, ...], ...] = ((),)
+    #: Expression lists (each a list of presets, or ``{ preset, intensity }`` tables); ``[]`` is
+    #: the neutral face.
+    expressions: tuple[tuple[str | dict[str, Any], ...], ...] = ((),)
     #: Tear lists (each a list of tear presets or tear tables).
     tears: tuple[tuple[str | dict[str, Any], ...], ...]
     times: tuple[float, ...] = (1.0,)
@@ -87,11 +88,24 @@ def _face_label(face: dict) -> str:
     if face.get("mesh"):
         parts = [Path(str(face["mesh"])).stem]
     else:
-        parts = [f"seed{face['seed']}"] if face.get("seed") is not None else ["average"]
+        parts = ["procedural"] if face.get("model") == "procedural" else []
+        parts += [f"seed{face['seed']}"] if face.get("seed") is not None else ["average"]
         parts += [f"{k}={v:g}" for k, v in sorted(face.get("params", {}).items())]
+        if face.get("identity"):
+            parts.append("identity" + stable_hash(list(face["identity"]))[:6])
+        if face.get("hair") is not None:
+            parts.append("hair-" + ("+".join(face["hair"]) or "none"))
     if face.get("skin_tone") is not None:
         parts.append(f"tone{face['skin_tone']:g}")
     return "-".join(parts)
+
+
+def _expression_label(entry) -> str:
+    if isinstance(entry, str):
+        return Path(entry).stem
+    name = Path(str(entry.get("preset", "expression"))).stem
+    intensity = entry.get("intensity", 1.0)
+    return name if intensity == 1.0 else f"{name}@{intensity:g}"
 
 
 def _tear_label(tear) -> str:
@@ -107,7 +121,7 @@ def expand(study: StudySpec) -> list[tuple[dict, dict]]:
     for (fi, face), (ei, expr), (ti, tears) in itertools.product(
             enumerate(f.faces), enumerate(f.expressions), enumerate(f.tears)):
         levels = {"face": fi, "face_label": _face_label(face),
-                  "expressions": "+".join(expr) or "neutral",
+                  "expressions": "+".join(map(_expression_label, expr)) or "neutral",
                   "tears": "+".join(_tear_label(t) for t in tears),
                   "expression_level": ei, "tear_level": ti}
         spec = {**study.base, "face": dict(face), "expressions": list(expr), "tears": list(tears),

@@ -11,7 +11,8 @@ from fxgen.errors import InputError
 from fxgen.spec.expression import combine_layers, expression_names, load_expression
 from fxgen.layers import prepare
 
-REQUIRED = {"surprise", "frown", "smile_eyes", "cheek", "dimples", "tremble", "sad", "smile"}
+REQUIRED = {"surprise", "frown", "smile_eyes", "cheek", "dimples", "tremble", "sad", "smile",
+            "neutral", "happy", "anger", "disgust", "fear", "crying", "glabella_lines"}
 
 
 def moved_mm(deformer, time=1.0):
@@ -24,7 +25,13 @@ def test01_every_shipped_preset_loads_and_applies(sphere_face):
     assert REQUIRED <= set(names)
     for name in names:
         ex = load_expression(name)
-        assert ex.layers and ex.description
+        assert ex.description
+        if name == "neutral":
+            assert not ex.layers and not ex.blendshapes
+            continue
+        if not ex.layers:  # movement only
+            assert ex.blendshapes, name
+            continue
         d = prepare(sphere_face, ex.layers)
         v = d.deform(1.0)
         assert v.shape == sphere_face.skin.vertices.shape and np.all(np.isfinite(v))
