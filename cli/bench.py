@@ -13,6 +13,11 @@ it (Markdown and JSON) in ``results/bench/``.
   ``sad`` preset, at about 100k and 1M region vertices, on a synthetic grid face, against the
   obvious per-vertex Python loop (timed on :data:`LOOP_SAMPLE` vertices, extrapolated).
 * ``memory``: RSS over a long in-place animation: it should stay flat however many frames.
+* ``face``: what a face costs per stimulus: building it (the ICT head's first build in a
+  process, with its on-disk refinement cache cold and warm, then a new identity), the geometry
+  of one frame (the ``crying`` expression and a shedding tear), loading the scene and rendering
+  one image, frontal and eye close-up, for the ICT head with and without hair and for the
+  procedural head.
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ DEFORM_FRAMES: int = 40
 
 
 def add_arguments(p) -> None:
-    p.add_argument("which", choices=("render", "deform", "memory"), help="which benchmark")
+    p.add_argument("which", choices=("render", "deform", "memory", "face"), help="which benchmark")
     p.add_argument("--out", type=Path, default=Path("results/bench"), help="where the tables go")
     p.add_argument("--quick", action="store_true", help="render: a tenth of the frames")
     p.add_argument("--frames", type=int, default=300, help="memory: frames to render")
@@ -57,6 +62,8 @@ def run(args) -> int:
     check_output_folder(args.out, what="--out")
     if args.which == "deform":
         deform_bench(args.out)
+    elif args.which == "face":
+        face_bench(args.out, quick=args.quick)
     elif args.which == "memory":
         rss = memory_bench(args.out, args.frames)
         print(f"RSS {rss[min(5, len(rss) - 1)]:.0f} MiB at frame 5, {rss[-1]:.0f} MiB at frame "
@@ -448,4 +455,120 @@ def deform_bench(out_dir: Path) -> list[dict]:
               "extrapolated linearly.", ""]
     write_text(out_dir / "deform.md", "\n".join(lines))
     write_json(out_dir / "deform.json", {"machine": machine, "settings": settings, "results": rows})
+    return rows
+
+
+# -- face -----------------------------------------------------------------------------------------
+
+#: Render settings of ``bench face``: the study's (384 px, 36 spp) and a quick check.
+FACE_RENDER = ((384, 384), 36)
+FACE_RENDER_QUICK = ((128, 128), 4)
+
+
+def _face_case(label: str, build, res, spp) -> list[dict]:
+    from fxgen.frames import FrameSource
+    from fxgen.spec import StimulusSpec, resolve
+    from render.pair import Renderer, render_image
+    from render.scene import load_scene
+
+    t0 = time.perf_counter()
+    face = build()
+    build_s = time.perf_counter() - t0
+    rows = []
+    for camera in ("frontal", "eye_closeup_l"):
+        stim = resolve(StimulusSpec(expressions=("crying",), tears=("shed_left",), times=(0.6,),
+                                    camera={"preset": camera},
+                                    render={"preset": "stimulus", "resolution": list(res),
+                                            "spp": spp}),
+                       face_fingerprint=face.fingerprint())
+        source = FrameSource.for_stimulus(stim, face)
+        t1 = time.perf_counter()
+        frame = source.at(0.6)
+        frame_s = time.perf_counter() - t1
+        renderer = Renderer(stim)
+        t1b = time.perf_counter()
+        first = load_scene(renderer.scene_dict(frame))  # the face's hair and eye textures
+        first_s = time.perf_counter() - t1b
+        render_image(first, stim.settings)  # warm the kernel
+        del first
+        t2 = time.perf_counter()
+        scene = load_scene(renderer.scene_dict(frame))
+        t3 = time.perf_counter()
+        render_image(scene, stim.settings)
+        t4 = time.perf_counter()
+        rows.append({"face": label, "camera": camera, "skin_vertices": len(face.skin.vertices),
+                     "skin_triangles": len(face.skin.faces), "build_s": build_s,
+                     "first_scene_s": first_s, "frame_s": frame_s, "scene_s": t3 - t2, "render_s": t4 - t3,
+                     "image_s": frame_s + t4 - t2})
+        build_s = float("nan")  # the build counts once per face
+    return rows
+
+
+def face_bench(out_dir: Path, quick: bool = False) -> list[dict]:
+    """The face-cost benchmark; ``face.md`` and ``face.json`` in ``out_dir``."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from fxgen.face import ict
+    from fxgen.face.procedural import procedural_head
+
+    res, spp = FACE_RENDER_QUICK if quick else FACE_RENDER
+    cold = {}
+    with tempfile.TemporaryDirectory() as tmp:  # the ICT refinement cache, cold then warm
+        old = os.environ.get("FXGEN_CACHE_DIR")
+        os.environ["FXGEN_CACHE_DIR"] = tmp
+        try:
+            ict._refinement.cache_clear()
+            t = time.perf_counter()
+            ict.ict_head(seed=1)
+            cold["ict first build, cache cold"] = time.perf_counter() - t
+            ict._refinement.cache_clear()
+            t = time.perf_counter()
+            ict.ict_head(seed=1)
+            cold["ict first build, cache warm"] = time.perf_counter() - t
+        finally:
+            if old is None:
+                os.environ.pop("FXGEN_CACHE_DIR", None)
+            else:
+                os.environ["FXGEN_CACHE_DIR"] = old
+    rows = []
+    rows += _face_case("ict (hair)", lambda: ict.ict_head(seed=3), res, spp)
+    rows += _face_case("ict (no hair)", lambda: ict.ict_head(seed=3, hair=()), res, spp)
+    rows += _face_case("procedural", lambda: procedural_head(seed=3, cache=False), res, spp)
+    machine = _machine()
+    cols = [("face", "face", "s"), ("camera", "camera", "s"), ("skin tris", "skin_triangles", ",d"),
+            ("build s", "build_s", ".2f"), ("first scene s", "first_scene_s", ".2f"),
+            ("frame s", "frame_s", ".2f"),
+            ("scene s", "scene_s", ".2f"), ("render s", "render_s", ".2f"),
+            ("per image s", "image_s", ".2f")]
+
+    def cell(r, k, f):
+        v = r[k]
+        return "-" if isinstance(v, float) and math.isnan(v) else format(v, f)
+
+    table = Table(title=f"fxgen face benchmark ({res[0]}x{res[1]}, {spp} spp, "
+                        f"{machine['cpus']} CPUs)")
+    for head, _, _ in cols:
+        table.add_column(head, justify="left" if head in ("face", "camera") else "right")
+    for r in rows:
+        table.add_row(*[cell(r, k, f) for _, k, f in cols])
+    Console(width=200, highlight=False).print(table)
+    for k, v in cold.items():
+        print(f"{k}: {v:.2f} s")
+    lines = ["# Face benchmark: what a face costs per stimulus", "",
+             f"Machine: {machine['platform']}, {machine['cpus']} CPUs, Mitsuba "
+             f"{machine['mitsuba']}.", "",
+             f"Each image: the `crying` expression and the `shed_left` tear at t = 0.6 s, "
+             f"stimulus render preset at {res[0]}x{res[1]}, {spp} spp; frame = the geometry of "
+             "the frame (expression, tear, wetness), scene = building and loading the Mitsuba "
+             "scene, render = `mi.render` (its kernel warmed by one render first). build = "
+             "the face's build in this process (the ICT head's refinement cache warm; the "
+             "procedural head without its cache); first scene = the first scene of a face, "
+             "which also grows its hair and paints its eyes' textures (once per face).", "",
+             "| " + " | ".join(h for h, _, _ in cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(r, k, f) for _, k, f in cols) + " |" for r in rows]
+    lines += [""] + [f"- {k}: {v:.2f} s" for k, v in cold.items()] + [""]
+    write_text(out_dir / "face.md", "\n".join(lines))
+    write_json(out_dir / "face.json", {"machine": machine, "render": [list(res), spp],
+                                       "builds": cold, "results": rows})
     return rows

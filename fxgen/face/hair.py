@@ -616,8 +616,14 @@ _HAIRLINE_DY = (30.0, 24.0, 12.0, -22.0, -30.0, -30.0, -47.0, -87.0, -104.0)
 def scalp_density(face) -> np.ndarray:
     """(n_triangles,) 0-1 scalp hair density of each skin triangle (at its centroid)."""
     v = np.asarray(face.skin.vertices, np.float64)
-    c = v[np.asarray(face.skin.faces)].mean(axis=1)
-    fore = face.landmark("forehead_center")
+    return _scalp_density_at(v[np.asarray(face.skin.faces)].mean(axis=1),
+                             face.landmark("forehead_center"))
+
+
+def _scalp_density_at(points, fore) -> np.ndarray:
+    """0-1 scalp hair density at ``points``: above the hairline (its height over
+    ``forehead_center`` by azimuth), faded over 6 mm, none over the ears."""
+    c = np.asarray(points, np.float64)
     az = np.degrees(np.arctan2(np.abs(c[:, 0]), c[:, 2]))
     line = fore[1] + np.interp(az, _HAIRLINE_AZ, _HAIRLINE_DY)
     d = _smoothstep(0.0, 6.0, c[:, 1] - line)
@@ -633,14 +639,8 @@ def scalp_vertex_density(face) -> np.ndarray:
     rest = face.rest_face
 
     def build():
-        v = np.asarray(rest.skin.vertices, np.float64)
-        fore = rest.landmark("forehead_center")
-        az = np.degrees(np.arctan2(np.abs(v[:, 0]), v[:, 2]))
-        line = fore[1] + np.interp(az, _HAIRLINE_AZ, _HAIRLINE_DY)
-        d = _smoothstep(0.0, 6.0, v[:, 1] - line)
-        ear = (np.abs(v[:, 0]) > 64.0) & (v[:, 1] < fore[1] - 32.0) & (v[:, 2] > -28.0) & (
-            v[:, 2] < 36.0)
-        out = np.where(ear, 0.0, d).astype(np.float32)
+        out = _scalp_density_at(rest.skin.vertices, rest.landmark("forehead_center"))
+        out = out.astype(np.float32)
         out.setflags(write=False)
         return out
 

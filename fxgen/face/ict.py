@@ -306,21 +306,9 @@ def _eye_centres(model: Model, vertices) -> np.ndarray:
 
 
 def _inside_fine(landmarks, eyes):
-    from fxgen.face.procedural import FINE_REGIONS
+    from fxgen.face.procedural import in_fine_regions
 
-    def inside(P):
-        m = np.zeros(len(P), bool)
-        for reg in FINE_REGIONS.values():
-            c = reg.center(landmarks)
-            rx, ry = reg.radii[0] + 1.0, reg.radii[1] + 1.0
-            mm = ((P[:, 0] - c[0]) / rx) ** 2 + ((P[:, 1] - c[1]) / ry) ** 2 <= 1.0
-            mm &= np.abs(P[:, 2] - c[2]) <= reg.depth + 2.0
-            for e in eyes:
-                mm &= np.linalg.norm(P - e, axis=1) >= 14.0
-            m |= mm
-        return m
-
-    return inside
+    return lambda P: in_fine_regions(P, landmarks, eyes, eye_clearance_mm=14.0)
 
 
 def _build_refinement(model: Model) -> Refinement:

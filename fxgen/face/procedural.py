@@ -706,6 +706,24 @@ def fine_region_mask(points, landmarks, name: str, eye_centers=None) -> np.ndarr
     return m
 
 
+def in_fine_regions(points, landmarks, eye_centers, *, eye_clearance_mm: float) -> np.ndarray:
+    """Which ``points`` lie in any of :data:`FINE_REGIONS` (placed from ``landmarks``), each
+    grown by 1 mm across and 2 mm in depth so that the edges touching a region's rim are refined
+    too, and farther than ``eye_clearance_mm`` from every eyeball centre: what a head's
+    refinement refines."""
+    P = np.asarray(points, float)
+    m = np.zeros(len(P), bool)
+    for reg in FINE_REGIONS.values():
+        c = reg.center(landmarks)
+        rx, ry = reg.radii[0] + 1.0, reg.radii[1] + 1.0
+        mm = ((P[:, 0] - c[0]) / rx) ** 2 + ((P[:, 1] - c[1]) / ry) ** 2 <= 1.0
+        mm &= np.abs(P[:, 2] - c[2]) <= reg.depth + 2.0
+        for e in eye_centers:
+            mm &= np.linalg.norm(P - e, axis=1) >= eye_clearance_mm
+        m |= mm
+    return m
+
+
 def fine_region_masks(face) -> dict[str, np.ndarray]:
     """Per fine region, the boolean mask of ``face.skin`` vertices inside it."""
     eyes = _eye_centers_of(face)
@@ -846,17 +864,7 @@ def _build(vals):
     ec = np.array([A.eye_c, A.eye_c * [-1, 1, 1]])
 
     def inside(P):
-        m = np.zeros(len(P), bool)
-        for name, reg in FINE_REGIONS.items():
-            c = reg.center(raw)
-            # grown by 1 mm so that edges touching the region's rim are refined too
-            rx, ry = reg.radii[0] + 1.0, reg.radii[1] + 1.0
-            mm = ((P[:, 0] - c[0]) / rx) ** 2 + ((P[:, 1] - c[1]) / ry) ** 2 <= 1.0
-            mm &= np.abs(P[:, 2] - c[2]) <= reg.depth + 2.0
-            for e in ec:
-                mm &= np.linalg.norm(P - e, axis=1) >= 12.0
-            m |= mm
-        return m
+        return in_fine_regions(P, raw, ec, eye_clearance_mm=12.0)
 
     V, F = refine(V, F, inside, FINE_EDGE_MM * 0.98, project=lambda Q: _project(A, Q, 1))
     # a last pass for the few vertices one Newton step left off the surface
