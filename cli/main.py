@@ -146,6 +146,19 @@ def _face_table(args) -> dict:
     return table
 
 
+def _intensity(args) -> float:
+    """``--intensity``, checked: 0 (neutral) to the largest an expression takes."""
+    from fxgen.spec.expression import MAX_INTENSITY
+
+    x = args.intensity
+    if not (math.isfinite(x) and 0.0 <= x <= MAX_INTENSITY):
+        raise InputError(f"--intensity {x:g}: expected a number from 0 (the neutral face) to "
+                         f"{MAX_INTENSITY:g} (1 is each preset as written)")
+    if x != 1.0 and not args.expression:
+        raise InputError("--intensity needs an --expression")
+    return x
+
+
 def _tear_entries(args) -> list:
     """``--tear shed|drip`` on ``--side`` (a preset if there is one), or presets / files."""
     from fxgen.spec.tear import TEAR_KINDS, default_tear
@@ -273,7 +286,7 @@ def cmd_preview(args) -> int:
         raise InputError(f"--time {args.time}: expected a finite number of seconds")
     table = {
         "face": _face_table(args),
-        "expressions": [e if args.intensity == 1.0 else {"preset": e, "intensity": args.intensity}
+        "expressions": [e if _intensity(args) == 1.0 else {"preset": e, "intensity": args.intensity}
                         for e in args.expression],
         "tears": _tear_entries(args), "times": [args.time],
         "lights": {"preset": args.lights},
@@ -317,7 +330,7 @@ def cmd_mesh(args) -> int:
     times = parse_times(args.times)
     tears = [load_tear(e) if isinstance(e, str) else tear_from_dict(e, where="--tear")
              for e in _tear_entries(args)]
-    exprs = [load_expression(e, args.intensity) for e in args.expression]
+    exprs = [load_expression(e, _intensity(args)) for e in args.expression]
     layers = list(combine_layers(exprs))
     shapes = combine_layers(exprs, "blendshapes")
     changes = {}

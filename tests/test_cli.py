@@ -173,3 +173,32 @@ def test_error_messages_quote_values_verbatim(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "key 'times'" in err and "(got [nan])" in err
     assert not (tmp_path / "out").exists()
+
+
+def test12_bad_expressions_and_identities_exit_2_naming_the_key(tmp_path, capsys):
+    """An unknown blendshape (the valid ones listed), a weight beyond its range, an intensity
+    below 0 and an identity weight beyond the model's range: one line naming the file and key,
+    exit 2, nothing written."""
+    out = tmp_path / "out"
+    expr = tmp_path / "grin.toml"
+    expr.write_text('description = "x"\n[[blendshapes]]\nname = "grin"\n'
+                    'weights = { mouthGrin_L = 1.0 }\n')
+    spec = tmp_path / "stim.toml"
+    spec.write_text('expressions = ["grin.toml"]\n')
+    assert main(["render", str(spec), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "grin.toml" in err and "key 'blendshapes.0.weights'" in err
+    assert "unknown blendshape 'mouthGrin_L'; valid names: browDown_L" in err
+    expr.write_text('description = "x"\n[[blendshapes]]\nname = "grin"\n'
+                    'weights = { mouthSmile_L = 1.5 }\n')
+    assert main(["render", str(spec), "--out", str(out)]) == 2
+    assert "mouthSmile_L = 1.5 is outside [0, 1]" in capsys.readouterr().err
+    spec.write_text('expressions = [{ preset = "sad", intensity = -0.2 }]\n')
+    assert main(["render", str(spec), "--out", str(out)]) == 2
+    assert "key 'expressions[0].intensity'" in capsys.readouterr().err
+    assert main(["preview", "--expression", "sad", "--intensity", "-1", "--out", str(out)]) == 2
+    assert "--intensity -1: expected a number from 0" in capsys.readouterr().err
+    spec.write_text("[face]\nidentity = [0.0, -3.5]\n")
+    assert main(["render", str(spec), "--out", str(out)]) == 2
+    assert "key 'face.identity'" in capsys.readouterr().err
+    assert not out.exists()
