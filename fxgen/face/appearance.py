@@ -46,18 +46,21 @@ def _front_facing(face: Face) -> np.ndarray:
 def brow_density(face: Face, *, seed: int = 0) -> np.ndarray | None:
     """(n_skin,) eyebrow hair density in [0, 1] (read-only), or None if the face lacks the eye
     corners or has eyebrow hair strands (:func:`fxgen.face.hair.hair_groups`: then the brows
-    are hair, not paint); computed once per face."""
+    are hair, not paint); computed once per rest face, so it moves with the skin."""
     from fxgen.face.hair import hair_groups
 
     if "brows" in hair_groups(face):
         return None
-    return face.memo(("brow_density", seed), lambda: _frozen(_brow_density(face, seed)))
+    rest = face.rest_face  # painted on the skin at rest, so it moves with the skin
+    return rest.memo(("brow_density", seed), lambda: _frozen(_brow_density(rest, seed)))
 
 
 def lip_density(face: Face) -> np.ndarray | None:
     """(n_skin,) vermilion density in [0, 1] (read-only), or None if the face lacks the mouth
-    corners; computed once per face."""
-    return face.memo(("lip_density",), lambda: _frozen(_lip_density(face)))
+    corners; computed once per rest face (:attr:`~fxgen.face.model.Face.rest_face`), so the
+    lips' colour stays on the lips as an expression moves them."""
+    rest = face.rest_face
+    return rest.memo(("lip_density",), lambda: _frozen(_lip_density(rest)))
 
 
 def _frozen(a):

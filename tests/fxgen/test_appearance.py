@@ -51,3 +51,13 @@ def test04_brow_texture_is_seeded():
     face = ellipsoid_head(6)
     a, b, c = brow_density(face, seed=0), brow_density(face, seed=0), brow_density(face, seed=1)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test05_the_maps_stay_on_the_skin_as_it_moves():
+    """Brows and lips are painted on the rest face: a moved face (an expression, a frame of an
+    animation) carries the same values on the same vertices, so they neither slide nor flicker."""
+    face = ellipsoid_head(6)
+    v = np.asarray(face.skin.vertices)
+    moved = face.with_skin_vertices(v + np.sin(v / 7.0) * 2.0)
+    assert lip_density(moved) is lip_density(face)
+    assert brow_density(moved) is brow_density(face)
