@@ -18,6 +18,8 @@ it (Markdown and JSON) in ``results/bench/``.
   of one frame (the ``crying`` expression and a shedding tear), loading the scene and rendering
   one image, frontal and eye close-up, for the ICT head with and without hair and for the
   procedural head.
+* ``water``: the shed tear at t = 1 s against dry skin, inside its mask: mean luminance and
+  brightest-1 % ratios (:mod:`cli.bench_water`).
 """
 
 from __future__ import annotations
@@ -50,7 +52,8 @@ DEFORM_FRAMES: int = 40
 
 
 def add_arguments(p) -> None:
-    p.add_argument("which", choices=("render", "deform", "memory", "face"), help="which benchmark")
+    p.add_argument("which", choices=("render", "deform", "memory", "face", "water"),
+                   help="which benchmark")
     p.add_argument("--out", type=Path, default=Path("results/bench"), help="where the tables go")
     p.add_argument("--quick", action="store_true", help="render: a tenth of the frames")
     p.add_argument("--frames", type=int, default=300, help="memory: frames to render")
@@ -64,6 +67,10 @@ def run(args) -> int:
         deform_bench(args.out)
     elif args.which == "face":
         face_bench(args.out, quick=args.quick)
+    elif args.which == "water":  # cli/bench_water.py: luminance under a shed film vs dry skin
+        from cli.bench_water import water_bench
+
+        water_bench(args.out, quick=args.quick)
     elif args.which == "memory":
         rss = memory_bench(args.out, args.frames)
         print(f"RSS {rss[min(5, len(rss) - 1)]:.0f} MiB at frame 5, {rss[-1]:.0f} MiB at frame "

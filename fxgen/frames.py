@@ -21,7 +21,7 @@ from fxgen.layers import Deformer, prepare
 from fxgen.proximity import MAX_TEAR_EMBED_MM, check_tears_outside_skin
 from fxgen.spec.expression import read_arkit_track
 from fxgen.spec.face import FaceSpec
-from fxgen.spec.tear import DripTear, MeshTear, ShedTear
+from fxgen.spec.tear import DripTear, MeshTear, PoolTear, ShedTear
 from fxgen.tears import tears_at
 
 __all__ = ["Frame", "FrameSource", "build_face"]
@@ -32,18 +32,23 @@ log = logging.getLogger(__name__)
 def build_face(spec: FaceSpec) -> Face:
     """The face a spec names: a user's mesh with its landmarks (paths as resolved), the
     scan-based head (the default) or the procedural head."""
+    from fxgen.face.relief import with_skin_relief
+
     if spec.mesh is not None:
         from fxgen.face.loading import load_face
 
-        return load_face(spec.mesh, spec.landmarks, skin_tone=spec.tone)
+        face = load_face(spec.mesh, spec.landmarks, skin_tone=spec.tone)
+        return with_skin_relief(face, spec.skin_relief)
     if spec.model == "ict":
         from fxgen.face.ict import ict_head
 
         return ict_head(spec.seed, identity=spec.identity, skin_tone=spec.skin_tone,
-                        hair=spec.hair)
+                        hair=spec.hair, redness=spec.redness.as_dict(),
+                        skin_relief=spec.skin_relief)
     from fxgen.face.procedural import procedural_head
 
-    return procedural_head(spec.seed, skin_tone=spec.skin_tone, **spec.params)
+    face = procedural_head(spec.seed, skin_tone=spec.skin_tone, **spec.params)
+    return with_skin_relief(face, spec.skin_relief)
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,7 +67,7 @@ class Frame:
     wetness : (n_skin,) float32 or None
         How wet each skin vertex is, in [0, 1] (None when not asked for).
     generated : tuple of str
-        The tears fxgen's own models built on this frame's face (drip, shed): outside the skin
+        The tears fxgen's own models built on this frame's face (drip, shed, pool): outside the skin
         by construction. A user's tear meshes are not among them.
     allowance_mm : mapping of str to float
         How deep each tear's vertices may lie inside the skin.
@@ -100,8 +105,8 @@ class FrameSource:
     layers : sequence of fxgen.spec.expression.Layer
         Expression layers, bound to the face once (shared by every source of the same face
         and layers).
-    tears : sequence of DripTear, ShedTear or MeshTear
-        fxgen's tears are built on each frame's skin; a mesh tear's file is read once.
+    tears : sequence of DripTear, ShedTear, PoolTear or MeshTear
+        fxgen's tears are built on each frame's skin (a pool on each frame's lids and eyes); a mesh tear's file is read once.
     blendshapes : sequence of fxgen.spec.expression.BlendshapeLayer
         Movement layers; their ARKit tracks are read once.
     """
@@ -122,7 +127,7 @@ class FrameSource:
             key = ("deformer", tuple(json.dumps(la.model_dump(mode="json"), sort_keys=True)
                                      for la in self.layers))
             self.deformer = face.memo(key, lambda: prepare(face, self.layers))
-        self.tear_specs = [t for t in tears if isinstance(t, (DripTear, ShedTear))]
+        self.tear_specs = [t for t in tears if isinstance(t, (DripTear, ShedTear, PoolTear))]
         self.mesh_tears = [(t.name, _read_tear_mesh(t), MAX_TEAR_EMBED_MM + t.embed_depth_mm)
                            for t in tears if isinstance(t, MeshTear)]
 

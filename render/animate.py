@@ -76,7 +76,13 @@ class AnimationScene:
         start = _time.perf_counter()
         if self.params is None:
             self.params = mi.traverse(self.scene)
-        attrs = {"vertex_wetness": np.clip(frame.wetness, 0, 1)} if self.has_wetness else None
+        attrs = None
+        if self.has_wetness:
+            from render.materials import SUBMERGED_ATTRIBUTE
+            from render.submersion import submerged_weight
+
+            attrs = {"vertex_wetness": np.clip(frame.wetness, 0, 1),
+                     SUBMERGED_ATTRIBUTE: submerged_weight(frame.face.skin.vertices, frame.tears)}
         # No normals: Mitsuba recomputes them (area-weighted, in drjit) whenever positions
         # change, measured equal to trimesh's to 1.5e-7 and far faster than trimesh here.
         set_scene_geometry(self.params, "skin", frame.face.skin.vertices, attributes=attrs,

@@ -34,7 +34,7 @@ PLUGIN_TAGS: dict[str, str] = {
     **{t: "emitter" for t in ("area", "constant", "envmap", "point", "directional")},
     **{t: "bsdf" for t in ("principled", "blendbsdf", "dielectric", "roughdielectric",
                            "diffuse", "thindielectric", "conductor", "plastic", "twosided",
-                           "hair")},
+                           "hair", "normalmap", "bumpmap")},
     **{t: "texture" for t in ("mesh_attribute", "bitmap", "checkerboard")},
     **{t: "medium" for t in ("homogeneous",)},
     **{t: "phase" for t in ("isotropic", "hg")},

@@ -303,12 +303,116 @@ def sclera_albedo(tone: float = 0.3) -> np.ndarray:
     return np.asarray(SCLERA_ALBEDO) * (1.0 - float(tone) * np.asarray(SCLERA_TONE_DARKENING))
 
 
+#: Conjunctival vessels on the sclera (:func:`sclera_vessels`): how many may show, how many of
+#: them show at redness 0, and how strong those are then (1: full); what a full-strength
+#: vessel takes from the sclera's albedo per channel (blood under the thin conjunctiva).
+SCLERA_VESSEL_COUNT = 64
+SCLERA_BASE_VESSELS = 14
+SCLERA_VESSEL_FAINT = 0.22
+SCLERA_VESSEL_ABSORB = (0.35, 0.86, 0.85)
+#: The pink of a red eye white at full sclera redness (linear factor), strongest toward the
+#: corners and away from the limbus.
+SCLERA_REDNESS_TINT = (1.0, 0.80, 0.78)
+#: Lid contact: the sclera darkened by up to LID_CONTACT_DARKEN where the lids touch it,
+#: fading out between LID_CONTACT_MM[0] and [1] (mm from the nearest skin).
+LID_CONTACT_DARKEN = 0.6
+LID_CONTACT_MM = (0.35, 1.4)
+
+
+def uv_radius(s_mm, shell_radius_mm: float = 12.0):
+    """The uv radius (0 on the axis, 0.5 at the back) of a point ``s_mm`` from the axis in the
+    unfolded measure of :func:`eye_uv` (``s = rho`` in front, ``2 R - rho`` behind)."""
+    big = max(float(shell_radius_mm), UV_FRONT_MM + 1e-3)
+    s = np.asarray(s_mm, np.float64)
+    return np.where(s <= UV_FRONT_MM, UV_FRONT * s / UV_FRONT_MM,
+                    UV_FRONT + (0.5 - UV_FRONT) * (s - UV_FRONT_MM) / (2.0 * big - UV_FRONT_MM))
+
+
+def sclera_vessels(seed: int, redness: float = 0.0, *, limbus_mm: float = DEFAULT_LIMBUS_MM,
+                   shell_radius_mm: float = 12.0, size: int = SCLERA_TEXTURE_PX) -> np.ndarray:
+    """(size, size) float in [0, 0.85]: how much conjunctival blood each texel of the outer
+    shell's uv shows.
+
+    :data:`SCLERA_VESSEL_COUNT` tortuous vessels run from the fornices (mostly the canthi,
+    some from above and below, 10-12.5 mm from the axis, fading in from 10.5 to 9 mm) in toward the limbus, ending 0.3 to
+    2.5 mm outside it, a few with a branch; 0.04-0.09 mm wide. The first
+    :data:`SCLERA_BASE_VESSELS` always show, at :data:`SCLERA_VESSEL_FAINT` at redness 0; the
+    others appear one after another as ``redness`` (0..1) rises, and all grow stronger, to 1
+    at redness 1. Deterministic for a ``seed``; the vessels' layout does not depend on
+    ``redness``, only their strength.
+    """
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng([int(seed), 0x5C1E, 2])
+    r = float(np.clip(redness, 0.0, 1.0))
+    strength = SCLERA_VESSEL_FAINT + (1.0 - SCLERA_VESSEL_FAINT) * r
+    classes = (np.zeros((size, size)), np.zeros((size, size)))  # thin, thick
+    step = 0.03  # mm along a vessel
+    for i in range(SCLERA_VESSEL_COUNT):
+        on = 1.0 if i < SCLERA_BASE_VESSELS else None
+        tau = 0.0 if on else rng.uniform(0.05, 0.9)
+        side = rng.random()
+        phi0 = (rng.normal(0.0, 0.35) + (np.pi if side < 0.42 else 0.0)) if side < 0.84 else \
+            rng.choice([0.5, -0.5]) * np.pi + rng.normal(0.0, 0.4)
+        s0 = rng.uniform(10.0, 12.5)
+        s_end = limbus_mm + rng.uniform(0.3, 2.5)
+        thick = rng.random() < 0.35
+        amp = rng.uniform(0.6, 1.0) * (1.0 if on else
+                                       float(_smoothstep(tau, tau + 0.15, r)))
+        paths = [(s0, phi0, s_end, 1.0)]
+        if rng.random() < 0.4:  # one branch from part way along
+            sb = rng.uniform(s_end + 1.0, s0 - 0.5) if s0 - 0.5 > s_end + 1.0 else s0
+            paths.append((sb, None, limbus_mm + rng.uniform(1.0, 4.0), 0.7))
+        trail = []
+        for k, (s_a, phi_a, s_b, a) in enumerate(paths):
+            if k == 0:
+                n = max(2, int((s_a - s_b) / step))
+                turn = np.cumsum(rng.normal(0.0, 0.5, n)) * step  # a tortuous heading
+                drift = np.cumsum(np.sin(turn + rng.uniform(-0.6, 0.6)) * step)
+                ss = np.linspace(s_a, s_b, n)
+                pp = phi_a + drift / np.maximum(ss, 1.0)
+                trail = (ss, pp)
+            else:
+                ss0, pp0 = trail
+                j = int(np.argmin(np.abs(ss0 - s_a)))
+                n = max(2, int((ss0[j] - s_b) / step))
+                ss = np.linspace(ss0[j], s_b, n)
+                side_dir = rng.choice([-1.0, 1.0])
+                spread = side_dir * np.radians(rng.uniform(20.0, 45.0))
+                pp = pp0[j] + np.cumsum(np.full(n, np.tan(spread) * step)) / np.maximum(ss, 1.0)
+                pp += np.cumsum(rng.normal(0.0, 0.3, n)) * step / np.maximum(ss, 1.0)
+            if amp <= 0.0:
+                continue
+            g = uv_radius(ss, shell_radius_mm)
+            cols = (0.5 + g * np.cos(pp)) * size - 0.5
+            rows = (0.5 + g * np.sin(pp)) * size - 0.5
+            d = np.hypot(np.diff(cols, append=cols[-1]), np.diff(rows, append=rows[-1]))
+            d[-1] = d[-2] if len(d) > 1 else 1.0
+            taper = np.clip((ss - s_b) / 0.6, 0.0, 1.0)  # thins out before it ends
+            taper = taper * (1.0 - _smoothstep(9.0, 10.5, ss))  # fades into the fornix
+            sig = 1.2 if thick else 0.75
+            w = amp * a * taper * d * np.sqrt(2.0 * np.pi) * sig
+            img = classes[1 if thick else 0]
+            r0, c0 = np.floor(rows).astype(int), np.floor(cols).astype(int)
+            fr, fc = rows - r0, cols - c0
+            for dr, dc, ww in ((0, 0, (1 - fr) * (1 - fc)), (1, 0, fr * (1 - fc)),
+                               (0, 1, (1 - fr) * fc), (1, 1, fr * fc)):
+                rr, cc = np.clip(r0 + dr, 0, size - 1), np.clip(c0 + dc, 0, size - 1)
+                np.add.at(img, (rr, cc), w * ww)
+    out = gaussian_filter(classes[0], 0.75, mode="constant") + \
+        gaussian_filter(classes[1], 1.2, mode="constant")
+    return np.clip(out * strength, 0.0, 0.85)
+
+
 def sclera_texture(seed: int, *, limbus_mm: float = DEFAULT_LIMBUS_MM, tone: float = 0.3,
-                   size: int = SCLERA_TEXTURE_PX) -> np.ndarray:
+                   size: int = SCLERA_TEXTURE_PX, redness: float = 0.0,
+                   shell_radius_mm: float = 12.0) -> np.ndarray:
     """(size, size, 3) float32 linear albedo of the outer shell over its uv: warm white sclera,
     pinker towards the canthi (left and right), faintly mottled, greyer in a ring just outside
-    the limbus; a little darker and warmer for darker skin ``tone``. Under the clear cornea it
-    does not show (the cornea's weight is 1 there)."""
+    the limbus, with faint conjunctival vessels (:func:`sclera_vessels`); a little darker and
+    warmer for darker skin ``tone``. ``redness`` (0..1) brings out more and redder vessels
+    and a pink tint toward the corners (:data:`SCLERA_REDNESS_TINT`); 0 adds nothing. Under
+    the clear cornea it does not show (the cornea's weight is 1 there)."""
     rng = np.random.default_rng([int(seed), 0x5C1E])
     x, y, front = texel_positions(size)
     rho = np.hypot(x, y)
@@ -326,7 +430,79 @@ def sclera_texture(seed: int, *, limbus_mm: float = DEFAULT_LIMBUS_MM, tone: flo
     tint = np.array([0.92, 0.95, 1.0])  # the limbal ring is a little bluish-grey
     out = base * pink * mottle[..., None] * shade[..., None]
     out = out * (1.0 - ring[..., None] * (1.0 - tint))
+    vessels = sclera_vessels(seed, redness, limbus_mm=limbus_mm,
+                             shell_radius_mm=shell_radius_mm, size=size)
+    out = out * (1.0 - vessels[..., None] * np.asarray(SCLERA_VESSEL_ABSORB))
+    if redness > 0.0:
+        # the unfolded distance from the axis of each texel (see eye_uv)
+        g = np.hypot(*np.meshgrid((np.arange(size) + 0.5) / size - 0.5,
+                                  (np.arange(size) + 0.5) / size - 0.5))
+        big = max(float(shell_radius_mm), UV_FRONT_MM + 1e-3)
+        s_mm = np.where(g <= UV_FRONT, g * UV_FRONT_MM / UV_FRONT,
+                        UV_FRONT_MM + (g - UV_FRONT) / (0.5 - UV_FRONT) * (2 * big - UV_FRONT_MM))
+        w = (0.3 + 0.7 * np.abs(np.cos(phi))) * _smoothstep(limbus_mm + 0.3, limbus_mm + 4.0, s_mm)
+        out = out * (1.0 + float(redness) * w[..., None] * (np.asarray(SCLERA_REDNESS_TINT) - 1.0))
     return np.clip(out, 0.0, 1.0).astype(np.float32)
+
+
+def _surface_samples(vertices, faces, spacing: float) -> np.ndarray:
+    """Points on triangles ``faces`` at most about ``spacing`` mm apart (a barycentric grid per
+    triangle, finer for larger ones): for nearest-surface distances by a KD-tree."""
+    tri = vertices[faces]
+    edge = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    k_of = np.clip(np.ceil(edge / spacing).astype(int), 1, 12)
+    out = []
+    for k in np.unique(k_of):
+        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1))
+        keep = i + j <= k
+        b = np.stack([i[keep], j[keep]], axis=1) / k
+        w = np.column_stack([1.0 - b.sum(axis=1), b])  # (m, 3)
+        t = tri[k_of == k]
+        out.append(np.einsum("mk,tkd->tmd", w, t).reshape(-1, 3))
+    return np.concatenate(out)
+
+
+def lid_contact_shade(face, name: str, frame: EyeFrame, size: int = SCLERA_TEXTURE_PX,
+                      grid: int = 256) -> np.ndarray:
+    """(size, size) float in [1 - LID_CONTACT_DARKEN, 1]: the outer shell's sclera darkened
+    where the lids meet the eyeball (a soft dark line along the lid margins: the lid's shadow
+    and the tear meniscus's dark edge, which the path tracer alone leaves too faint), from
+    each texel's distance to the rest face's skin (:data:`LID_CONTACT_MM`; the skin sampled
+    every 0.2 mm). A texel's place on the eye is found on a sphere of the sclera's radius
+    through :func:`eye_uv`'s unfolding, on a ``grid``-square raster bilinearly enlarged."""
+    from scipy.ndimage import zoom
+    from scipy.spatial import cKDTree
+
+    rest = face.rest_face
+    shell = np.asarray(rest.parts[name].mesh.vertices, np.float64)
+    x, y, _ = frame.local(shell)
+    rho = np.hypot(x, y)
+    big = max(float(rho.max()), UV_FRONT_MM + 1e-3)
+    sclera = rho > frame.limbus_mm + 1.0
+    radius = float(np.median(np.linalg.norm(shell[sclera] - frame.centre, axis=1))) \
+        if sclera.any() else big
+    c = (np.arange(grid) + 0.5) / grid - 0.5
+    du, dv = np.meshgrid(c, c)
+    g = np.hypot(du, dv)
+    s_mm = np.where(g <= UV_FRONT, g * UV_FRONT_MM / UV_FRONT,
+                    UV_FRONT_MM + (g - UV_FRONT) / (0.5 - UV_FRONT) * (2 * big - UV_FRONT_MM))
+    front = s_mm <= big
+    r = np.where(front, s_mm, 2 * big - s_mm)
+    r = np.clip(r * radius / big, 0.0, radius)
+    hh = np.sqrt(np.maximum(radius ** 2 - r ** 2, 0.0)) * np.where(front, 1.0, -1.0)
+    scale = np.where(g > 1e-9, r / np.maximum(g, 1e-9), 0.0)
+    pos = (frame.centre + (scale * du)[..., None] * frame.right
+           + (scale * dv)[..., None] * frame.up + hh[..., None] * frame.axis)
+    skin = np.asarray(rest.skin.vertices, np.float64)
+    faces = np.asarray(rest.skin.faces, np.int64)
+    lo, hi = shell.min(axis=0) - 5.0, shell.max(axis=0) + 5.0
+    near = np.flatnonzero(np.all((skin >= lo) & (skin <= hi), axis=1)[faces].all(axis=1))
+    if not len(near):
+        return np.ones((size, size))
+    d = cKDTree(_surface_samples(skin, faces[near], 0.2)).query(pos.reshape(-1, 3))[0]
+    dark = 1.0 - _smoothstep(LID_CONTACT_MM[0], LID_CONTACT_MM[1], d.reshape(grid, grid))
+    shade = 1.0 - LID_CONTACT_DARKEN * dark
+    return np.clip(zoom(shade, size / grid, order=1, mode="nearest"), 0.0, 1.0)
 
 
 # --- Per face ---------------------------------------------------------------------------------
@@ -381,9 +557,13 @@ def part_textures(face, name: str) -> tuple[dict | None, np.ndarray | None]:
         eye_seed = [seed, 1 if "_r" in name.split(".")[0] else 0]
         eye_seed = int(np.random.default_rng(eye_seed).integers(2**31))
         if part.material == "eye_outer":
-            tex = {"sclera": sclera_texture(eye_seed, limbus_mm=frame.limbus_mm,
-                                            tone=face.skin_tone),
-                   "cornea": cornea_mask_texture(frame.limbus_mm)}
+            redness = float(dict(face.params.get("redness") or {}).get("sclera", 0.0))
+            x, y, _ = frame.local(rest.parts[name].mesh.vertices)
+            sclera = sclera_texture(eye_seed, limbus_mm=frame.limbus_mm, tone=face.skin_tone,
+                                    redness=redness, shell_radius_mm=float(np.hypot(x, y).max()))
+            if face.source == "ict":  # its lids hug the eyeball
+                sclera = (sclera * lid_contact_shade(face, name, frame)[..., None]).astype(np.float32)
+            tex = {"sclera": sclera, "cornea": cornea_mask_texture(frame.limbus_mm)}
         else:
             tex = {"iris": iris_texture(eye_seed, limbus_mm=frame.limbus_mm,
                                         color=iris_color(seed))}

@@ -78,17 +78,55 @@ def mucosa_albedo(tone: float) -> np.ndarray:
     return np.asarray(MUCOSA_ALBEDO) * scale
 
 
+#: Redness (:func:`fxgen.face.appearance.redness_densities`): more blood in the superficial
+#: dermis. Haemoglobin absorbs green and blue far more than red; the relative absorbance per
+#: linear-sRGB channel (oxy-haemoglobin over the channels' bands, roughly) and, per region,
+#: the absorbance at full redness and density: ``albedo *= exp(-k * density * redness * A)``,
+#: so full redness leaves about 70 % of the green around the eyes and on the nose tip, 80 % on
+#: the cheeks, and the red channel nearly untouched. Redness 0 multiplies by nothing.
+REDNESS_ABSORBANCE = (0.05, 1.0, 0.8)
+REDNESS_STRENGTH = {"eyes": 0.36, "nose": 0.36, "cheeks": 0.22}
+#: The caruncle: pink, moist conjunctiva-like tissue (linear sRGB), and the gloss of its film.
+CARUNCLE_ALBEDO = (0.50, 0.20, 0.19)
+CARUNCLE_ROUGHNESS = 0.12
+#: The skin's fine relief (:mod:`fxgen.face.relief`): the texture-coordinate set and the
+#: per-vertex attribute that says how much of it shows; the caruncle's moist-film weight.
+RELIEF_ATTRIBUTE = "vertex_relief"
+CARUNCLE_ATTRIBUTE = "vertex_caruncle"
+
+
+def redness_factor(densities, amounts) -> np.ndarray | None:
+    """(n, 3) albedo factors of redness (see :data:`REDNESS_ABSORBANCE`): ``densities`` by
+    region ((n,) each), ``amounts`` by region (0..1); None when every amount is 0."""
+    terms = [(densities[k], REDNESS_STRENGTH[k] * float(a))
+             for k, a in (amounts or {}).items() if k in REDNESS_STRENGTH and a > 0.0]
+    if not terms or densities is None:
+        return None
+    k = sum(np.asarray(d, float) * a for d, a in terms)
+    return np.exp(-k[:, None] * np.asarray(REDNESS_ABSORBANCE))
+
+
+def caruncle_albedo(tone: float) -> np.ndarray:
+    """(3,) the caruncle's albedo for a skin tone (darkened like the mucosa)."""
+    return np.asarray(CARUNCLE_ALBEDO) * (mucosa_albedo(tone) / np.asarray(MUCOSA_ALBEDO))
+
+
 def skin_albedo_map(tone: float, brow=None, lip=None, *, complexion=None,
-                    mucosa=None) -> np.ndarray:
+                    mucosa=None, redness=None, caruncle=None) -> np.ndarray:
     """(n, 3) linear albedo per skin vertex: skin of ``tone`` with lips and brows where the
     densities ``lip`` and ``brow`` (each (n,) in [0, 1], see :mod:`fxgen.face.appearance`) say,
-    the regional ``complexion`` (a dict of such densities by :data:`COMPLEXION_TINTS` names)
-    and the sockets' ``mucosa`` (density (n,))."""
-    given = [a for a in (brow, lip, mucosa, *(complexion or {}).values()) if a is not None]
-    n = len(given[0])
+    the regional ``complexion`` (a dict of such densities by :data:`COMPLEXION_TINTS` names),
+    ``redness`` (an (n, 3) factor, :func:`redness_factor`), the sockets' ``mucosa`` and the
+    ``caruncle`` (densities (n,)). Without ``redness`` and ``caruncle`` exactly as before
+    they existed."""
+    given = [a for a in (brow, lip, mucosa, caruncle, *(complexion or {}).values())
+             if a is not None]
+    n = len(given[0]) if given else len(redness)
     albedo = np.tile(skin_albedo(tone), (n, 1))
     for region, density in (complexion or {}).items():
         albedo *= 1.0 + np.asarray(density, float)[:, None] * (np.asarray(COMPLEXION_TINTS[region]) - 1.0)
+    if redness is not None:
+        albedo *= np.asarray(redness, float)
     if lip is not None:
         albedo *= 1.0 + np.asarray(lip, float)[:, None] * (np.asarray(LIP_TINT) - 1.0)
     if brow is not None:
@@ -97,7 +135,42 @@ def skin_albedo_map(tone: float, brow=None, lip=None, *, complexion=None,
     if mucosa is not None:
         m = np.asarray(mucosa, float)[:, None]
         albedo = albedo * (1.0 - m) + m * mucosa_albedo(tone)
+    if caruncle is not None:
+        c = np.asarray(caruncle, float)[:, None]
+        albedo = albedo * (1.0 - c) + c * caruncle_albedo(tone)
     return albedo.astype(np.float32)
+
+
+def skin_relief_bsdf(bsdf: dict, normal_map, *, weight_attribute: str | None = RELIEF_ATTRIBUTE
+                     ) -> dict:
+    """``bsdf`` (whatever :func:`skin_material` gives, wet or dry) under the skin's fine relief:
+    Mitsuba's ``normalmap`` adapter with ``normal_map`` ((h, w, 3) unit tangent-space normals,
+    :func:`fxgen.face.relief.relief_normal_map`; stored as ``(n + 1) / 2``, raw, tiled by
+    ``repeat``), read through the skin's texture coordinates. With ``weight_attribute`` a
+    ``blendbsdf`` from the plain ``bsdf`` (weight 0) to the relieved one (1) by that per-vertex
+    attribute (:func:`fxgen.face.appearance.relief_density`), so the relief fades out where
+    the texture coordinates are poor and on mucosa."""
+    encoded = (np.asarray(normal_map, np.float32) + 1.0) * 0.5
+    relieved = {"type": "normalmap",
+                "normalmap": {"type": "bitmap", "data": encoded, "raw": True,
+                              "wrap_mode": "repeat", "filter_type": "bilinear"},
+                "bsdf": bsdf}
+    if weight_attribute is None:
+        return relieved
+    return {"type": "blendbsdf", "weight": {"type": "mesh_attribute", "name": weight_attribute},
+            "bsdf_0": bsdf, "bsdf_1": relieved}
+
+
+def moist_caruncle_bsdf(bsdf: dict, *, albedo_attribute: str = ALBEDO_ATTRIBUTE,
+                        weight_attribute: str = CARUNCLE_ATTRIBUTE) -> dict:
+    """``bsdf`` with the caruncle's moist film: a ``blendbsdf`` toward a glossy principled
+    surface (:data:`CARUNCLE_ROUGHNESS`, water's specular) of the same per-vertex albedo,
+    weighted by the per-vertex caruncle density."""
+    moist = {"type": "principled",
+             "base_color": {"type": "mesh_attribute", "name": albedo_attribute, "scale": 1.0},
+             "roughness": CARUNCLE_ROUGHNESS, "specular": _principled_specular(WATER_IOR)}
+    return {"type": "blendbsdf", "weight": {"type": "mesh_attribute", "name": weight_attribute},
+            "bsdf_0": bsdf, "bsdf_1": moist}
 
 
 def _base_color(tone: float, albedo_attribute: str | None, scale: float = 1.0) -> dict:
@@ -120,27 +193,102 @@ def skin_bsdf(tone: float, *, roughness: float = 0.45, albedo_attribute: str | N
     }
 
 
-#: How wet skin differs from dry: albedo scale (a water film darkens skin by trapping light
-#: through internal reflection) and the roughness of the glossy film.
-WET_ALBEDO_SCALE = 0.75
+#: Wet skin. Two kinds of wet, by two per-vertex weights (see :func:`wet_skin_bsdf`):
+#:
+#: * skin *under a modelled water shell* (``vertex_submerged`` = 1, from
+#:   :func:`render.submersion.submerged_weight`): the shell's own surface reflects and refracts,
+#:   and the light it sends back down (the internal reflection that darkens wet things, Lekner &
+#:   Dorf 1988) is traced by the path tracer. The skin there meets water, not air: its surface
+#:   reflection is that of the relative index SKIN_IOR / WATER_IOR (normal-incidence
+#:   reflectance 0.06 %, against 2.8 % in air), and, its boundary being nearly index-matched,
+#:   more of the light scattered inside it leaves it (:func:`render.optics.immersed_albedo`).
+#:   No albedo scale: any darkening comes out of the traced optics.
+#: * *damp* skin with no shell over it (``vertex_wetness`` where ``vertex_submerged`` is 0: the
+#:   fade around a film, the skin a drip has wet): a film too thin to model, whose optics are
+#:   put into the BSDF analytically: the immersed skin under Lekner & Dorf's water layer
+#:   (:func:`render.optics.wet_film_albedo`, a factor of about 0.99 on skin's albedo) and the
+#:   water's smooth surface reflection (index WATER_IOR, roughness WET_ROUGHNESS).
 WET_ROUGHNESS = 0.12
+WETNESS_ATTRIBUTE = "vertex_wetness"
+SUBMERGED_ATTRIBUTE = "vertex_submerged"
+#: Suffix of the per-vertex albedo of the skin immersed in water (``vertex_albedo`` + this).
+IMMERSED_SUFFIX = "_immersed"
 
 
-def wet_skin_bsdf(tone: float, *, wetness_attribute: str = "vertex_wetness",
+def immersed_skin_albedo(albedo) -> np.ndarray:
+    """Diffuse albedo (same shape, float32) of skin under water, from its albedo in air:
+    :func:`render.optics.immersed_albedo` with SKIN_IOR against air and WATER_IOR. At most
+    0.98 (a base colour above it would let the principled BSDF reflect more than it gets)."""
+    from render.optics import immersed_albedo
+
+    out = immersed_albedo(np.asarray(albedo, np.float64), SKIN_IOR, 1.0, WATER_IOR)
+    return np.minimum(out, 0.98).astype(np.float32)
+
+
+def damp_skin_factor(tone: float) -> np.ndarray:
+    """(3,) factor on skin's albedo under a thin, unmodelled water film
+    (:func:`render.optics.wet_film_albedo` over the albedo), for the skin of ``tone``; it
+    hardly depends on the albedo (0.988-0.993 from albedo 0.6 to 0.1)."""
+    from render.optics import wet_film_albedo
+
+    a = skin_albedo(tone)
+    return wet_film_albedo(a, SKIN_IOR, WATER_IOR) / a
+
+
+def _scaled_base_color(tone: float, albedo_attribute: str | None, factor) -> dict:
+    factor = np.asarray(factor, np.float64)
+    if albedo_attribute is None:
+        return rgb(skin_albedo(tone) * factor)
+    # per-vertex albedo: one scale (the factor varies by < 0.5 % over skin albedos)
+    return {"type": "mesh_attribute", "name": albedo_attribute, "scale": float(factor.mean())}
+
+
+def submerged_skin_bsdf(tone: float, *, roughness: float = 0.45,
+                        albedo_attribute: str | None = None) -> dict:
+    """Skin under water: :func:`skin_bsdf` with the immersed albedo
+    (:func:`immersed_skin_albedo`; per vertex from ``albedo_attribute`` + :data:`IMMERSED_SUFFIX`)
+    and the surface reflection of skin against water (relative index SKIN_IOR / WATER_IOR)."""
+    bsdf = skin_bsdf(tone, roughness=roughness)
+    if albedo_attribute is None:
+        bsdf["base_color"] = rgb(immersed_skin_albedo(skin_albedo(tone)))
+    else:
+        bsdf["base_color"] = {"type": "mesh_attribute", "name": albedo_attribute + IMMERSED_SUFFIX}
+    bsdf["specular"] = _principled_specular(SKIN_IOR / WATER_IOR)
+    return bsdf
+
+
+def damp_skin_bsdf(tone: float, *, albedo_attribute: str | None = None) -> dict:
+    """Skin under a water film too thin to model: albedo times :func:`damp_skin_factor`, and
+    the film's glossy surface reflection (WATER_IOR against air, roughness WET_ROUGHNESS)."""
+    bsdf = skin_bsdf(tone, roughness=WET_ROUGHNESS)
+    bsdf["base_color"] = _scaled_base_color(tone, albedo_attribute, damp_skin_factor(tone))
+    bsdf["specular"] = _principled_specular(WATER_IOR)
+    return bsdf
+
+
+def wet_skin_bsdf(tone: float, *, wetness_attribute: str = WETNESS_ATTRIBUTE,
+                  submerged_attribute: str = SUBMERGED_ATTRIBUTE,
                   roughness: float = 0.45, albedo_attribute: str | None = None) -> dict:
-    """Skin that is darker and glossier where the per-vertex wetness attribute says so.
+    """Skin that is dry, damp or under water, by two per-vertex weights (both in [0, 1]).
 
-    A ``blendbsdf`` between dry skin (weight 0) and wet skin (weight 1), weighted by the mesh
-    attribute ``wetness_attribute`` (in [0, 1]).
+    ``blendbsdf(submerged, blendbsdf(wetness, dry, damp), under water)``: where the mesh
+    attribute ``submerged_attribute`` is 1 the skin lies inside a tear's water shell
+    (:func:`submerged_skin_bsdf`); elsewhere ``wetness_attribute`` blends dry skin
+    (:func:`skin_bsdf`) into damp skin (:func:`damp_skin_bsdf`). See the notes above
+    :data:`WET_ROUGHNESS`. With ``albedo_attribute`` the mesh also needs that attribute +
+    :data:`IMMERSED_SUFFIX` (:func:`immersed_skin_albedo` of it).
     """
-    wet = skin_bsdf(tone, roughness=WET_ROUGHNESS)
-    wet["base_color"] = _base_color(tone, albedo_attribute, WET_ALBEDO_SCALE)
-    wet["specular"] = _principled_specular(WATER_IOR)
-    return {
+    in_air = {
         "type": "blendbsdf",
         "weight": {"type": "mesh_attribute", "name": wetness_attribute},
         "bsdf_0": skin_bsdf(tone, roughness=roughness, albedo_attribute=albedo_attribute),
-        "bsdf_1": wet,
+        "bsdf_1": damp_skin_bsdf(tone, albedo_attribute=albedo_attribute),
+    }
+    return {
+        "type": "blendbsdf",
+        "weight": {"type": "mesh_attribute", "name": submerged_attribute},
+        "bsdf_0": in_air,
+        "bsdf_1": submerged_skin_bsdf(tone, roughness=roughness, albedo_attribute=albedo_attribute),
     }
 
 
@@ -350,28 +498,34 @@ def _homogeneous(sigma_t, albedo) -> dict:
     }
 
 
-def subsurface_skin_bsdf(*, alpha: float = SKIN_BOUNDARY_ALPHA) -> dict:
-    """The boundary of subsurface skin: a rough dielectric, skin IOR outside-in."""
+def subsurface_skin_bsdf(*, alpha: float = SKIN_BOUNDARY_ALPHA, ext_ior: float = 1.0) -> dict:
+    """The boundary of subsurface skin: a rough dielectric, skin IOR inside, ``ext_ior``
+    (air, or water under a tear) outside."""
     return {
         "type": "roughdielectric",
         "distribution": "ggx",
         "alpha": float(alpha),
         "int_ior": SKIN_IOR,
-        "ext_ior": 1.0,
+        "ext_ior": float(ext_ior),
     }
 
 
-def wet_subsurface_skin_bsdf(*, wetness_attribute: str = "vertex_wetness") -> dict:
-    """Subsurface skin's boundary, smoother where the wetness attribute says it is wet.
-
-    Only the gloss changes: the darkening of wet skin comes out of the medium itself (light
-    leaves less often through a smoother interface) rather than an albedo scale.
-    """
-    return {
+def wet_subsurface_skin_bsdf(*, wetness_attribute: str = WETNESS_ATTRIBUTE,
+                             submerged_attribute: str = SUBMERGED_ATTRIBUTE) -> dict:
+    """Subsurface skin's boundary: smoother where the wetness attribute says it is damp, and
+    against water (ext_ior WATER_IOR) where the submerged attribute says a tear's shell covers
+    it. Nothing darkens by a constant: the medium, the boundary and the shell trace it."""
+    in_air = {
         "type": "blendbsdf",
         "weight": {"type": "mesh_attribute", "name": wetness_attribute},
         "bsdf_0": subsurface_skin_bsdf(),
         "bsdf_1": subsurface_skin_bsdf(alpha=WET_BOUNDARY_ALPHA),
+    }
+    return {
+        "type": "blendbsdf",
+        "weight": {"type": "mesh_attribute", "name": submerged_attribute},
+        "bsdf_0": in_air,
+        "bsdf_1": subsurface_skin_bsdf(ext_ior=WATER_IOR),
     }
 
 

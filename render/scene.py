@@ -118,43 +118,85 @@ def tear_key(name: str) -> str:
 
 
 def shape_specs(face, *, tears=(), wetness=None, skin_model: str = "principled",
-                wet: bool | None = None, tear_absorption=None) -> list[ShapeSpec]:
+                wet: bool | None = None, tear_absorption=None,
+                skin_relief: float | None = None) -> list[ShapeSpec]:
     """The meshes of a face's skin, tears and parts, in scene order (skin, tears, parts).
 
     ``wet`` (default: whether ``wetness`` is given) selects the wet-skin BSDF, weighted by the
     per-vertex ``wetness`` (zeros where it is None). A pair's two images both use the wet-skin
     BSDF, the dry one with zero wetness, so that the skin's code path is the same in both.
+
+    The skin's fine relief (pores and fine lines, :mod:`fxgen.face.relief`) wraps whatever
+    skin BSDF that gives, at strength ``skin_relief`` (default: the face's own,
+    ``face.params["skin_relief"]``: 1 for the scan-based head, none for other faces); the skin
+    then carries texture coordinates. The scan-based head's redness
+    (``face.params["redness"]``) tints its albedo, and its caruncles get a moist film.
     """
     from fxgen.face.appearance import (
         brow_density,
+        caruncle_density,
         complexion_densities,
         lip_density,
         mucosa_density,
+        redness_amounts,
+        redness_densities,
+        relief_density,
     )
+    from fxgen.face.relief import skin_relief_strength
 
     skin = face.skin
     wet = (wetness is not None) if wet is None else bool(wet)
     brow, lip = brow_density(face), lip_density(face)
     complexion, mucosa = complexion_densities(face), mucosa_density(face)
+    caruncle = caruncle_density(face)
+    amounts = redness_amounts(face)
+    redness = (materials.redness_factor(redness_densities(face), amounts)
+               if any(a > 0.0 for a in amounts.values()) else None)
     from fxgen.face.hair import hair_groups, scalp_vertex_density
 
     if "scalp" in hair_groups(face):  # the skin under short hair is not seen pale
         complexion = {**(complexion or {}), "scalp": scalp_vertex_density(face)}
-    plain = brow is None and lip is None and complexion is None and mucosa is None
+    plain = (brow is None and lip is None and complexion is None and mucosa is None
+             and caruncle is None and redness is None)
     albedo_attr = None if plain else materials.ALBEDO_ATTRIBUTE
     skin_bsdf, skin_interior = materials.skin_material(
         face.skin_tone, skin_model, wet=wet, albedo_attribute=albedo_attr
     )
     attributes = {}
     if albedo_attr is not None:
-        attributes[albedo_attr] = materials.skin_albedo_map(face.skin_tone, brow, lip,
-                                                            complexion=complexion, mucosa=mucosa)
+        attributes[albedo_attr] = materials.skin_albedo_map(
+            face.skin_tone, brow, lip, complexion=complexion, mucosa=mucosa, redness=redness,
+            caruncle=caruncle)
     if wet:
         w = np.zeros(len(skin.vertices), np.float32) if wetness is None else wetness
         attributes["vertex_wetness"] = np.clip(np.asarray(w, np.float32), 0.0, 1.0)
+        from render.submersion import submerged_weight  # skin in a water shell meets water
+
+        attributes[materials.SUBMERGED_ATTRIBUTE] = submerged_weight(skin.vertices, tears)
+        if albedo_attr is not None and skin_model == "principled":
+            attributes[albedo_attr + materials.IMMERSED_SUFFIX] = \
+                materials.immersed_skin_albedo(attributes[albedo_attr])
+    strength = skin_relief_strength(face) if skin_relief is None else float(skin_relief)
+    skin_uv = None
+    if strength > 0.0:
+        from fxgen.face.relief import (
+            face_relief_seed,
+            relief_normal_map,
+            skin_normal_map,
+        )
+        from fxgen.face.relief import skin_uv as uv_of
+
+        normal_map = (skin_normal_map(face) if skin_relief is None
+                      else relief_normal_map(face_relief_seed(face.rest_face), strength))
+        skin_bsdf = materials.skin_relief_bsdf(skin_bsdf, normal_map)
+        attributes[materials.RELIEF_ATTRIBUTE] = np.asarray(relief_density(face), np.float32)
+        skin_uv = uv_of(face)
+    if caruncle is not None and skin_model == "principled":
+        skin_bsdf = materials.moist_caruncle_bsdf(skin_bsdf)
+        attributes[materials.CARUNCLE_ATTRIBUTE] = np.asarray(caruncle, np.float32)
     attributes = attributes or None
     out = [ShapeSpec("skin", "skin", skin.vertices, skin.faces, skin.vertex_normals,
-                     skin_bsdf, attributes, skin_interior)]
+                     skin_bsdf, attributes, skin_interior, uv=skin_uv)]
     water_interior = None if tear_absorption is None else materials.water_medium(tear_absorption)
     for name, mesh in tears:
         out.append(ShapeSpec(tear_key(name), f"tear_{name}", mesh.vertices, mesh.faces,

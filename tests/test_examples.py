@@ -3,7 +3,8 @@ bits it rendered to when its checksums were recorded (tests/data/: checksums of 
 linear RGBA, depth and normals, display PNG, and with-tear masks; same seed, same
 process-independent result on the same kind of machine and variant). A change that moves any
 pixel of any example fails here; when the change is meant, record the checksums again with
-``FXGEN_RECORD_EXAMPLES=1 python -m pytest -q tests/test_examples.py`` and say why in the
+``FXGEN_RECORD_EXAMPLES=1 python -m pytest -q tests/test_examples.py`` (in one process:
+the recording rewrites one file) and say why in the
 commit."""
 
 from __future__ import annotations

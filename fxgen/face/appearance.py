@@ -243,3 +243,154 @@ def _mucosa(face: Face) -> np.ndarray | None:
     coarse = np.where(socket, s * s * (3.0 - 2.0 * s), 0.0)
     fine = (coarse[coarse_faces[ref.triangle]] * ref.bary).sum(axis=1)
     return np.clip(fine, 0.0, 1.0)
+
+
+# --- Redness, the caruncle and where the lids meet the eye (scan-based head) ------------------
+#
+# Crying reddens the lids and the skin around the eyes (most at the lid margins and the inner
+# corner), the nose tip and wings, and the cheeks: more blood in the superficial dermis. The
+# face's ``params["redness"]`` (fxgen.spec.face.Redness) says how much per region; the maps
+# here say where, as densities in [0, 1] found once on the rest face; the renderer turns
+# density times amount into a haemoglobin tint (render.materials.REDNESS_ABSORBANCE).
+
+#: The face's eye shells (outer) whose distance places the lid margins and the caruncle.
+EYE_SHELLS = {"l": "eye_l.outer", "r": "eye_r.outer"}
+#: Lid margins: skin within ``[0]`` mm of the eyeball is at full density, fading to 0 at ``[1]``.
+LID_MARGIN_MM = (1.0, 4.0)
+#: The caruncle: a Gaussian (sigma, mm) about a point this far (mm) from the inner eye corner
+#: toward the outer one, on skin within CARUNCLE_NEAR_EYE_MM of the eyeball.
+CARUNCLE_OFFSET_MM = 1.6
+CARUNCLE_SIGMA_MM = 1.1
+CARUNCLE_NEAR_EYE_MM = 1.6
+
+
+def _eye_distance(face: Face, side: str, idx: np.ndarray) -> np.ndarray:
+    """Distance (mm) from skin vertices ``idx`` to the eye shell on ``side`` (inf without one)."""
+    name = EYE_SHELLS[side]
+    if name not in face.parts or not len(idx):
+        return np.full(len(idx), np.inf)
+    from fxgen.proximity import SurfaceIndex
+
+    eye = face.parts[name].mesh
+    v = np.asarray(face.skin.vertices, np.float64)[idx]
+    return SurfaceIndex(eye.vertices, eye.faces).closest(v)[1]
+
+
+def _near_eye(face: Face, radius: float):
+    """Per side, (skin vertex ids within ``radius`` mm of the eye's bounding box, their
+    distance to the eye shell)."""
+    v = np.asarray(face.skin.vertices, np.float64)
+    out = {}
+    for side, name in EYE_SHELLS.items():
+        if name not in face.parts:
+            continue
+        ev = np.asarray(face.parts[name].mesh.vertices)
+        lo, hi = ev.min(axis=0) - radius, ev.max(axis=0) + radius
+        idx = np.flatnonzero(np.all((v >= lo) & (v <= hi), axis=1))
+        out[side] = (idx, _eye_distance(face, side, idx))
+    return out
+
+
+def redness_densities(face: Face) -> dict[str, np.ndarray] | None:
+    """Where each redness region (``eyes``, ``nose``, ``cheeks``) of the scan-based head lies:
+    (n_skin,) densities in [0, 1] (read-only), computed once per rest face.
+
+    ``eyes``
+        An ellipse about each eye (the corners' midpoint; 6 mm beyond the corners, 8 mm above,
+        10 mm below, 5 mm soft edge) at 0.55, rising to 1 at the lid margins (skin within
+        :data:`LID_MARGIN_MM` of the eyeball) and toward the inner corner (a Gaussian of
+        4 mm about it).
+    ``nose``, ``cheeks``
+        The complexion's ``nose`` and ``cheek`` densities (:func:`complexion_densities`).
+
+    Only skin that faces the front; densities below 0.001 are 0. None for other faces (see
+    :func:`complexion_densities`).
+    """
+    comp = complexion_densities(face)
+    if comp is None:
+        return None
+    rest = face.rest_face
+    return rest.memo(("redness_densities",), lambda: _redness(rest, comp))
+
+
+def _redness(face: Face, comp) -> dict[str, np.ndarray]:
+    lm = face.landmarks
+    v = np.asarray(face.skin.vertices, np.float64)
+    eyes = np.zeros(len(v))
+    near = _near_eye(face, LID_MARGIN_MM[1] + 1.0)
+    for side in ("l", "r"):
+        inner, outer = lm[f"eye_inner_corner_{side}"], lm[f"eye_outer_corner_{side}"]
+        mid = 0.5 * (inner + outer)
+        ax = 0.5 * abs(outer[0] - inner[0]) + 6.0
+        dy = v[:, 1] - mid[1]
+        ay = np.where(dy >= 0.0, 8.0, 10.0)
+        r = np.hypot((v[:, 0] - mid[0]) / ax, dy / ay)
+        depth_ok = np.abs(v[:, 2] - mid[2]) < 25.0
+        ring = 0.55 * _smooth_inside((r - 1.0) * min(ax, 8.0), 5.0) * depth_ok
+        corner = _gauss(v, inner, (4.0, 4.0, 6.0))
+        margin = np.zeros(len(v))
+        if side in near:
+            idx, dist = near[side]
+            lo, hi = LID_MARGIN_MM
+            margin[idx] = np.clip((hi - dist) / (hi - lo), 0.0, 1.0)
+        eyes = np.maximum(eyes, np.maximum(ring, np.maximum(margin * (r < 1.6), corner)))
+    out = {"eyes": eyes * _front_facing(face), "nose": np.asarray(comp["nose"]),
+           "cheeks": np.asarray(comp["cheek"])}
+    # exactly 0 beyond the regions (no Gaussian tails), so skin elsewhere keeps its very bits
+    return {k: _frozen(np.where(d < 1e-3, 0.0, np.clip(d, 0.0, 1.0))) for k, d in out.items()}
+
+
+def redness_amounts(face: Face) -> dict[str, float]:
+    """The face's redness per region (``params["redness"]``; zeros without it)."""
+    from fxgen.spec.face import REDNESS_REGIONS
+
+    given = dict(face.params.get("redness") or {})
+    return {k: float(given.get(k, 0.0)) for k in REDNESS_REGIONS}
+
+
+def caruncle_density(face: Face) -> np.ndarray | None:
+    """(n_skin,) density in [0, 1] (read-only) of the caruncle, the small pink mound at each
+    inner eye corner: a Gaussian of :data:`CARUNCLE_SIGMA_MM` about a point
+    :data:`CARUNCLE_OFFSET_MM` from the inner corner toward the outer one, on skin within
+    :data:`CARUNCLE_NEAR_EYE_MM` of the eyeball (the skin of the scan-based head's inner
+    canthus). None for faces that are not the scan-based head."""
+    rest = face.rest_face
+    if rest.source != "ict" or any(n not in rest.landmarks for n in BROW_LANDMARKS):
+        return None
+    return rest.memo(("caruncle_density",), lambda: _frozen(_caruncle(rest)))
+
+
+def _caruncle(face: Face) -> np.ndarray:
+    lm = face.landmarks
+    v = np.asarray(face.skin.vertices, np.float64)
+    out = np.zeros(len(v))
+    for side, (idx, dist) in _near_eye(face, CARUNCLE_NEAR_EYE_MM + 4.0).items():
+        inner, outer = lm[f"eye_inner_corner_{side}"], lm[f"eye_outer_corner_{side}"]
+        d = outer - inner
+        c = inner + CARUNCLE_OFFSET_MM * d / np.linalg.norm(d)
+        g = _gauss(v[idx], c, (CARUNCLE_SIGMA_MM,) * 3)
+        near = _smooth_inside(dist - CARUNCLE_NEAR_EYE_MM, 1.0)
+        out[idx] = np.maximum(out[idx], g * near)
+    return np.clip(out, 0.0, 1.0)
+
+
+def relief_density(face: Face) -> np.ndarray:
+    """(n_skin,) how much of the skin's fine relief (:mod:`fxgen.face.relief`) shows, in
+    [0, 1] (read-only): the texture coordinates' quality (:func:`fxgen.face.relief.uv_quality`:
+    none across the projection's cut or where it stretches), none on mucosa and the caruncle,
+    0.4 on the lips' vermilion. Once per rest face."""
+    from fxgen.face.relief import uv_quality
+
+    rest = face.rest_face
+
+    def build():
+        d = np.array(uv_quality(rest), np.float64)
+        lip, muc, car = lip_density(rest), mucosa_density(rest), caruncle_density(rest)
+        if lip is not None:
+            d *= 1.0 - 0.6 * lip
+        for m in (muc, car):
+            if m is not None:
+                d *= 1.0 - m
+        return _frozen(np.clip(d, 0.0, 1.0))
+
+    return rest.memo(("relief_density",), build)

@@ -428,7 +428,7 @@ def _expression_delta(name: str) -> np.ndarray:
 
 
 def ict_head(seed: int | None = None, *, identity=None, skin_tone: float | None = None,
-             hair=None, cache: bool = True):
+             hair=None, redness=None, skin_relief: float | None = None, cache: bool = True):
     """The scan-based default head as a :class:`~fxgen.face.model.Face` (see the module text).
 
     Parameters
@@ -444,12 +444,19 @@ def ict_head(seed: int | None = None, *, identity=None, skin_tone: float | None 
     hair : sequence of str, optional
         Hair groups (:data:`fxgen.spec.face.HAIR_GROUPS`, all by default; ``()`` for none):
         strands are grown by :mod:`fxgen.face.hair` and rendered as curves.
+    redness : mapping of str to float, optional
+        Redness by region (:data:`fxgen.spec.face.REDNESS_REGIONS`, each in [0, 1], missing
+        ones 0): kept as ``params["redness"]`` for the renderer's complexion and sclera.
+    skin_relief : float, optional
+        Strength of the skin's pores and fine lines (:mod:`fxgen.face.relief`; None:
+        :data:`fxgen.face.relief.DEFAULT_SKIN_RELIEF`), kept as ``params["skin_relief"]``.
     cache : bool
         Read / write the skin refinement from the on-disk cache.
     """
     import trimesh
 
     from fxgen.face.model import Face, Part
+    from fxgen.face.relief import DEFAULT_SKIN_RELIEF, check_redness, check_skin_relief
     from fxgen.meshops import vertex_normals
     from fxgen.proximity import SurfaceIndex
 
@@ -491,6 +498,8 @@ def ict_head(seed: int | None = None, *, identity=None, skin_tone: float | None 
     params = {"seed": None if seed is None else int(seed),
               "identity": [float(x) for x in w], "model": "ict",
               "hair": [g for g in HAIR_GROUPS if g in hair],
-              "geometry_version": ICT_GEOMETRY_VERSION}
+              "geometry_version": ICT_GEOMETRY_VERSION, "redness": check_redness(redness),
+              "skin_relief": check_skin_relief(DEFAULT_SKIN_RELIEF if skin_relief is None
+                                               else skin_relief)}
     return Face(skin=skin, landmarks=landmarks, parts=parts, skin_tone=tone,
                 source="ict", params=params, morphs=morphs)

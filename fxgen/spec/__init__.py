@@ -17,11 +17,11 @@ from fxgen.spec.face import SHAPE_PARAMETERS, FaceSpec
 from fxgen.spec.scene import CameraPreset, LightRig, RenderSettings, load_preset
 from fxgen.spec.stimulus import ResolvedStimulus, StimulusSpec, load_stimulus, resolve
 from fxgen.spec.study import StudySpec, load_study, resolve_study
-from fxgen.spec.tear import DripTear, MeshTear, ShedTear, Tear, default_tear, load_tear
+from fxgen.spec.tear import DripTear, MeshTear, PoolTear, ShedTear, Tear, default_tear, load_tear
 from fxgen.spec.times import parse_times
 
 __all__ = [
-    "CameraPreset", "DripTear", "Expression", "FaceSpec", "Layer", "LightRig", "MeshTear",
+    "CameraPreset", "DripTear", "Expression", "FaceSpec", "Layer", "LightRig", "MeshTear", "PoolTear",
     "RegionSpec", "RenderSettings", "ResolvedStimulus", "SHAPE_PARAMETERS", "Schedule",
     "ShedTear", "StimulusSpec", "StudySpec", "Tear", "Term", "default_tear", "load_expression",
     "load_preset", "load_stimulus", "load_study", "load_tear", "parse_times", "resolve",

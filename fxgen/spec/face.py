@@ -33,6 +33,8 @@ __all__ = [
     "IDENTITY_LIMIT",
     "IDENTITY_MODES",
     "PROCEDURAL_GEOMETRY_VERSION",
+    "REDNESS_REGIONS",
+    "Redness",
     "SHAPE_PARAMETERS",
     "ShapeParameter",
     "check_shape_parameters",
@@ -55,6 +57,11 @@ HAIR_VERSION = 1
 IDENTITY_MODES = 40
 #: The scan-based head's hair, as Mitsuba curves (:mod:`fxgen.face.hair`): all by default.
 HAIR_GROUPS: tuple[str, ...] = ("brows", "lashes", "scalp")
+#: The regions a face's redness names (:class:`Redness`), each 0 (none) to 1 (as after hard
+#: crying): the lids and the skin around the eyes, the nose tip, the cheeks, the eye white.
+REDNESS_REGIONS: tuple[str, ...] = ("eyes", "nose", "cheeks", "sclera")
+#: Largest skin-relief strength (pores and fine lines; 1 is the scan-based head's default).
+MAX_SKIN_RELIEF = 4.0
 #: Largest magnitude of an identity weight (the modes' weights are N(0, 1): 3 standard
 #: deviations).
 IDENTITY_LIMIT = 3.0
@@ -125,6 +132,34 @@ def check_shape_parameters(params) -> dict[str, float]:
     return {k: SHAPE_PARAMETERS[k].check(v) for k, v in params.items()}
 
 
+class Redness(Model):
+    """How red a face is, per region (:data:`REDNESS_REGIONS`), each in [0, 1] (default 0):
+    ``eyes`` (the lids and the skin around the eyes), ``nose`` (its tip and wings),
+    ``cheeks``, ``sclera`` (more and redder vessels on the eye white, pinker toward the
+    corners). Only the ICT head has the complexion maps these act through."""
+
+    eyes: Number = 0.0
+    nose: Number = 0.0
+    cheeks: Number = 0.0
+    sclera: Number = 0.0
+
+    @field_validator("eyes", "nose", "cheeks", "sclera")
+    @classmethod
+    def _unit(cls, v: float, info) -> float:
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"redness.{info.field_name} = {v!r} is outside its range [0, 1] "
+                             "(0: none, 1: as after hard crying)")
+        return v
+
+    @property
+    def any(self) -> bool:
+        """Whether any region is red at all."""
+        return any(getattr(self, k) != 0.0 for k in REDNESS_REGIONS)
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: float(getattr(self, k)) for k in REDNESS_REGIONS}
+
+
 class FaceSpec(Model):
     """The face: a built-in head (``model``, ``seed``, ``identity`` or ``params``) or a user
     mesh with landmarks.
@@ -146,6 +181,12 @@ class FaceSpec(Model):
     skin_tone : float or None
         0 (very light) to 1 (very dark); None: drawn from the seed, or
         :data:`fxgen.constants.DEFAULT_SKIN_TONE`.
+    redness : Redness
+        Redness of the ICT head's lids, nose, cheeks and sclera, each in [0, 1] (default 0).
+    skin_relief : float or None
+        Strength of the skin's fine relief (pores and fine lines, a normal map; 0 to
+        :data:`MAX_SKIN_RELIEF`); None: the model's default (1 for the ICT head, 0, none, for
+        the procedural head and user meshes).
     mesh, landmarks : str or None
         A mesh file of the user's (OBJ, PLY, STL, GLB) and its landmarks file (a relative path
         is from the spec file's folder).
@@ -157,6 +198,8 @@ class FaceSpec(Model):
     params: dict[str, Number] = Field(default_factory=dict)
     hair: tuple[Literal["brows", "lashes", "scalp"], ...] | None = None
     skin_tone: Number | None = Field(default=None, ge=0.0, le=1.0)
+    redness: Redness = Field(default_factory=Redness)
+    skin_relief: Number | None = Field(default=None, ge=0.0, le=MAX_SKIN_RELIEF)
     mesh: str | None = None
     landmarks: str | None = None
 
@@ -190,6 +233,9 @@ class FaceSpec(Model):
                              "procedural head and user meshes have none")
         if self.hair is not None and len(set(self.hair)) != len(self.hair):
             raise ValueError(f"repeated hair group in {list(self.hair)!r}")
+        if self.redness.any and (self.model != "ict" or self.mesh is not None):
+            raise ValueError("redness acts through the ICT head's complexion maps: it needs "
+                             "model = \"ict\" (the procedural head and user meshes have none)")
         if self.identity and self.model != "ict":
             raise ValueError("identity weights are the ICT head's: they need model = \"ict\"")
         if self.landmarks is not None and self.mesh is None:
@@ -213,14 +259,16 @@ def resolve_face(spec: FaceSpec, base_dir, where: str) -> tuple[FaceSpec, dict]:
         return spec, {"kind": "ict", "seed": spec.seed, "identity": list(spec.identity),
                       "hair": hair, "hair_version": HAIR_VERSION,
                       "skin_tone": spec.skin_tone, "data_sha256": ICT_DATA_SHA256,
-                      "geometry_version": ICT_GEOMETRY_VERSION}
+                      "geometry_version": ICT_GEOMETRY_VERSION,
+                      "redness": spec.redness.as_dict(), "skin_relief": spec.skin_relief}
+    relief = {} if spec.skin_relief is None else {"skin_relief": spec.skin_relief}
     if spec.mesh is None:
         return spec, {"kind": "procedural", "seed": spec.seed,
                       "params": dict(sorted(spec.params.items())), "skin_tone": spec.skin_tone,
-                      "geometry_version": PROCEDURAL_GEOMETRY_VERSION}
+                      "geometry_version": PROCEDURAL_GEOMETRY_VERSION, **relief}
     mesh = existing_file(base_dir, spec.mesh, "face.mesh", where, "mesh file")
     record = {"kind": "mesh", "mesh": spec.mesh, "mesh_sha256": file_sha256(mesh),
-              "skin_tone": spec.tone}
+              "skin_tone": spec.tone, **relief}
     update = {"mesh": str(mesh)}
     if spec.landmarks is not None:
         lms = existing_file(base_dir, spec.landmarks, "face.landmarks", where, "landmarks file")

@@ -283,6 +283,21 @@ def _tear(entry, i: int, where: str, base_dir: Path):
     return tear, tear.model_dump(mode="json")
 
 
+def _envmap_dir(lights: dict, preset: str, base_dir: Path) -> Path:
+    """The folder a relative environment-map filename is read from: the spec's own folder when
+    the spec's ``[lights]`` table gives the filename, else the light preset's folder (a preset
+    such as ``scenes/lights/softbox_env.toml`` names its map next to itself)."""
+    env = dict(lights or {}).get("environment")
+    if isinstance(env, dict) and "filename" in env:
+        return base_dir
+    from fxgen.spec._base import preset_path
+
+    try:
+        return preset_path("lights", preset).parent
+    except InputError:
+        return base_dir
+
+
 def _environment(rig: LightRig, base_dir: Path, where: str) -> tuple[LightRig, dict]:
     env = rig.environment
     record = rig.model_dump(mode="json")
@@ -327,7 +342,7 @@ def resolve(spec: StimulusSpec, *, base_dir=None, source: str = "<inline>", name
     set_name, settings = _resolve_section("render", spec.render, source)
     settings = effective_settings(spec, settings)
     check_film_memory(settings, source)
-    rig, rig_record = _environment(rig, base_dir, source)
+    rig, rig_record = _environment(rig, _envmap_dir(spec.lights, rig_name, base_dir), source)
     if face_fingerprint is not None:
         face, face_record = spec.face, {"kind": "given", **face_fingerprint}
     else:

@@ -95,6 +95,11 @@ def _face_label(face: dict) -> str:
             parts.append("identity" + stable_hash(list(face["identity"]))[:6])
         if face.get("hair") is not None:
             parts.append("hair-" + ("+".join(face["hair"]) or "none"))
+        for region, amount in sorted((face.get("redness") or {}).items()):
+            if amount:
+                parts.append(f"red-{region}{amount:g}")
+    if face.get("skin_relief") is not None:
+        parts.append(f"relief{face['skin_relief']:g}")
     if face.get("skin_tone") is not None:
         parts.append(f"tone{face['skin_tone']:g}")
     return "-".join(parts)

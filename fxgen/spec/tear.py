@@ -4,6 +4,9 @@ into a union of frozen models discriminated by ``kind``:
 * ``drip`` (:class:`DripTear`): a dripping teardrop, the paper's §4.1 surface of revolution, that
   hangs from a landmark and then falls;
 * ``shed`` (:class:`ShedTear`): a shedding tear that runs down the skin, §4.2;
+* ``pool`` (:class:`PoolTear`): tear-filled eyes: the lower lid's tear meniscus as water, rising
+  from its normal height to a full one before a tear sheds; a shed or drip tear on the same side
+  then starts from it;
 * ``mesh`` (:class:`MeshTear`): a closed water mesh of the user's own, the same at every time.
 
 Time. Animation time (seconds) maps to the paper's parameter ``t`` through the tear's timing:
@@ -26,7 +29,10 @@ __all__ = [
     "DripTear",
     "DripTiming",
     "DropParams",
+    "MENISCUS_HEIGHT_RANGE_MM",
     "MeshTear",
+    "PoolTear",
+    "PoolTiming",
     "ShedTear",
     "ShedTiming",
     "TEAR_KINDS",
@@ -40,10 +46,15 @@ __all__ = [
 ]
 
 #: Bumped whenever the tear models make different meshes from the same spec (image ids include
-#: it): 2 = a shed tear's path is found on the rest face and carried with the skin.
-TEAR_MODEL_VERSION = 2
+#: it): 2 = a shed tear's path is found on the rest face and carried with the skin; 3 = the
+#: ``pool`` kind (the lower lid's tear meniscus), and on a face with lid margins (the scan-based
+#: head) a drip with no ``drop.anchor`` hangs from the lower lid margin itself.
+TEAR_MODEL_VERSION = 3
 #: The kinds of tear fxgen models (a ``mesh`` tear is the user's own).
-TEAR_KINDS: tuple[str, ...] = ("drip", "shed")
+TEAR_KINDS: tuple[str, ...] = ("drip", "shed", "pool")
+#: The valid tear meniscus heights, mm: (low, high], low excluded. Clinically 0.2-0.4 mm in
+#: normal eyes, up to about 0.7 mm in reflex tearing; up to 1.5 mm for an eye brimming over.
+MENISCUS_HEIGHT_RANGE_MM: tuple[float, float] = (0.0, 1.5)
 
 
 class Timing(Model):
@@ -164,8 +175,10 @@ class _FxgenTear(Model):
 
 
 class DripTear(_FxgenTear):
-    """A dripping teardrop (§4.1) hanging from ``drop.anchor`` (default the lower eyelid of its
-    side), then falling."""
+    """A dripping teardrop (§4.1) hanging from ``drop.anchor``, then falling. Without an anchor
+    it hangs from the lower lid margin of its side on a face that has one (the scan-based head:
+    at the middle of the lid, or where a ``pool`` on the same side overflows), else from the
+    ``lower_eyelid_{side}`` landmark."""
 
     kind: Literal["drip"]
     timing: DripTiming = DripTiming()
@@ -287,8 +300,85 @@ class MeshTear(Model):
         return self.name
 
 
+class PoolTiming(Model):
+    """When a pool's meniscus rises.
+
+    Attributes
+    ----------
+    onset : float
+        Animation time (s) at which the meniscus starts to rise from ``meniscus_height_mm``.
+    rise_s : float
+        Seconds it takes to reach ``full_height_mm`` (a smoothstep in time; 0 = at once).
+    """
+
+    onset: Number = 0.0
+    rise_s: Number = Field(default=1.0, ge=0.0, le=600.0)
+
+
+_HEIGHT = dict(gt=MENISCUS_HEIGHT_RANGE_MM[0], le=MENISCUS_HEIGHT_RANGE_MM[1])
+
+
+class PoolTear(_FxgenTear):
+    """Tear-filled eyes: the lower lid's tear meniscus as water, rising before a tear sheds.
+
+    The water lies in the groove where the lower lid margin meets the eyeball, from near the
+    inner eye corner to near the outer one, with a concave air surface meeting lid and eyeball
+    at zero contact angle (:mod:`fxgen.tears.meniscus`); it needs a face with eyeballs and lids
+    that wrap them (the scan-based head). Unlike the other kinds it exists at every time: a
+    normal eye has a meniscus, at ``meniscus_height_mm``, until ``timing.onset``; then it rises
+    to ``full_height_mm`` over ``timing.rise_s``. The skin it wets (the lid's top, the margin
+    and a ``wet_fade_mm`` border) is wet at every time. A ``shed`` tear on the same side with no
+    ``path`` starts where the pool overflows, on the lid margin at ``overflow_at`` of its length
+    from the inner corner; a ``drip`` with no ``drop.anchor`` hangs from the margin there.
+
+    Attributes
+    ----------
+    meniscus_height_mm : float
+        The meniscus height (distance between its contact lines on the eyeball and the lid, as
+        OCT meniscometry measures it) along the middle of the lid before the rise, in
+        :data:`MENISCUS_HEIGHT_RANGE_MM` (0 excluded, 1.5 mm): 0.2-0.4 normal, ~0.7 reflex
+        tearing. It tapers to half at the strip's ends.
+    full_height_mm : float or None
+        The height after the rise, same range; None (the default) keeps the meniscus at
+        ``meniscus_height_mm``: a static meniscus.
+    timing : PoolTiming
+    overflow_at : float
+        Where along the lid (0 = inner end, 1 = outer end) the pool overflows.
+    embed_depth_mm : float
+        How deep the water's wetted boundary lies inside the skin and the eyeball (more than
+        the renderer's ray offset, ~0.01 mm; less than the allowed embedding, 0.1 mm).
+    stations : int
+        Cross-sections along the lid.
+    inset_mm : float
+        How far from each eye corner the strip ends.
+    """
+
+    kind: Literal["pool"]
+    meniscus_height_mm: Number = Field(default=0.3, **_HEIGHT)
+    full_height_mm: Number | None = Field(default=None, **_HEIGHT)
+    timing: PoolTiming = PoolTiming()
+    overflow_at: Number = Field(default=0.3, ge=0.0, le=1.0)
+    embed_depth_mm: Number = Field(default=0.04, ge=0.015, le=0.06)
+    stations: Integer = Field(default=48, ge=8, le=400)
+    inset_mm: Number = Field(default=1.0, ge=0.0, le=10.0)
+    wet_fade_mm: Number = Field(default=0.6, gt=0.0, le=50.0)
+
+    def height_at(self, time: float) -> float:
+        """The meniscus height (mm) at animation ``time``: ``meniscus_height_mm`` until onset,
+        then a smoothstep in time to ``full_height_mm`` at ``onset + rise_s``."""
+        h0 = self.meniscus_height_mm
+        h1 = h0 if self.full_height_mm is None else self.full_height_mm
+        since = float(time) - self.timing.onset
+        if since <= 0:
+            return float(h0)
+        if self.timing.rise_s <= 0:
+            return float(h1)
+        x = min(since / self.timing.rise_s, 1.0)
+        return float(h0 + (h1 - h0) * x * x * (3.0 - 2.0 * x))
+
+
 #: One tear of any kind, told apart by its ``kind`` key.
-Tear = Annotated[Union[DripTear, ShedTear, MeshTear], Field(discriminator="kind")]
+Tear = Annotated[Union[DripTear, ShedTear, PoolTear, MeshTear], Field(discriminator="kind")]
 _TEAR = TypeAdapter(Tear)
 
 
@@ -298,7 +388,8 @@ def tear_names() -> list[str]:
 
 
 def tear_from_dict(data: dict, *, where: str = "tear spec", prefix: str = ""):
-    """Validate a table into a :class:`DripTear`, :class:`ShedTear` or :class:`MeshTear`;
+    """Validate a table into a :class:`DripTear`, :class:`ShedTear`, :class:`PoolTear` or
+    :class:`MeshTear`;
     :class:`InputError` names ``where`` and the key."""
     if not isinstance(data, dict):
         raise InputError(f"{where}: key {prefix or '(top level)'!r}: expected a tear preset name "
@@ -307,14 +398,14 @@ def tear_from_dict(data: dict, *, where: str = "tear spec", prefix: str = ""):
     return validate(_TEAR, data, where, prefix, tags=(*TEAR_KINDS, "mesh"))
 
 
-def load_tear(name_or_path) -> DripTear | ShedTear:
+def load_tear(name_or_path) -> DripTear | ShedTear | PoolTear:
     """A tear preset by name (``scenes/tears/<name>.toml``) or a TOML file by path; an unknown
     name lists the valid ones."""
     path = preset_path("tears", name_or_path)
     return tear_from_dict(read_toml(path), where=str(path))
 
 
-def default_tear(kind: str, side: str = "left") -> DripTear | ShedTear:
+def default_tear(kind: str, side: str = "left") -> DripTear | ShedTear | PoolTear:
     """The preset ``{kind}_{side}`` if there is one, else the built-in defaults for them."""
     if kind not in TEAR_KINDS:
         raise InputError(f"tear kind {kind!r}: expected {' or '.join(map(repr, TEAR_KINDS))}")

@@ -192,11 +192,17 @@ def _finish(points, normals) -> TearPath:
     return TearPath(pts, nrm, cum)
 
 
-def _trace_downhill(face: Face, spec: ShedTear) -> TearPath:
+def _trace_downhill(face: Face, spec: ShedTear, start=None) -> TearPath:
     sfx = spec.suffix
     start_name, target_name = f"eye_inner_corner_{sfx}", f"nasolabial_{sfx}"
-    face.require_landmarks([start_name, target_name], feature=f"the {spec.label} tear's path")
-    start, target = face.landmark(start_name), face.landmark(target_name)
+    if start is None:
+        face.require_landmarks([start_name, target_name], feature=f"the {spec.label} tear's path")
+        start = face.landmark(start_name)
+    else:
+        face.require_landmarks([target_name], feature=f"the {spec.label} tear's path")
+        start_name = "the pool's overflow"
+        start = np.asarray(start, dtype=np.float64)
+    target = face.landmark(target_name)
     reach = spec.path_length_mm
     side_reach = _SIDE_REACH * reach + _PATCH_MARGIN_MM  # a tear runs mostly down, not across
     lo = start - np.array([side_reach, reach, side_reach])
@@ -287,8 +293,12 @@ def _user_path(face: Face, spec: ShedTear) -> TearPath:
     return _finish(pts, patch.normal_at(tri, bary))
 
 
-def tear_path(face: Face, spec: ShedTear) -> TearPath:
+def tear_path(face: Face, spec: ShedTear, start=None) -> TearPath:
     """The route of a shedding tear on ``face`` (see the module docstring, step 1).
+
+    ``start`` (a point on ``face.rest_face``'s skin, (3,)), when given and the spec has no
+    ``path``, replaces ``eye_inner_corner_{side}`` as the start of the traced path: where a
+    ``pool`` on the same side overflows the lid margin.
 
     It is found once on ``face.rest_face`` (the skin before an expression moved it) and carried
     along with the skin to ``face``: a rivulet stays on the skin it has wetted, and every frame's
@@ -302,9 +312,13 @@ def tear_path(face: Face, spec: ShedTear) -> TearPath:
         A user path leaves the face or runs uphill; the skin at the start is not downhill.
     """
     rest = face.rest_face
-    key = ("tear_path", spec.model_dump_json())
+    if spec.path is not None:
+        start = None
+    key = ("tear_path", spec.model_dump_json(),
+           None if start is None else tuple(float(x) for x in np.asarray(start).ravel()))
     traced = rest.memo(
-        key, lambda: _user_path(rest, spec) if spec.path is not None else _trace_downhill(rest, spec)
+        key, lambda: _user_path(rest, spec) if spec.path is not None
+        else _trace_downhill(rest, spec) if start is None else _trace_downhill(rest, spec, start)
     )
     if rest is face:
         return traced
@@ -707,8 +721,10 @@ def shed_wetness(face: Face, spec: ShedTear, path: TearPath, h: float) -> np.nda
     return out
 
 
-def shedding_tear(face: Face, spec: ShedTear, time: float) -> ShedResult:
+def shedding_tear(face: Face, spec: ShedTear, time: float, *, start=None) -> ShedResult:
     """One frame of a shedding tear on ``face`` at animation ``time`` (module docstring).
+
+    ``start``: where a traced path starts instead of the inner eye corner (see :func:`tear_path`).
 
     Parameters
     ----------
@@ -730,13 +746,14 @@ def shedding_tear(face: Face, spec: ShedTear, time: float) -> ShedResult:
     InputError
         Not a shed spec; a path that leaves the face or runs uphill.
     """
-    return _shedding_tear(face, spec, time)
+    return _shedding_tear(face, spec, time, start=start)
 
 
-def _shedding_tear(face: Face, spec: ShedTear, time: float, *, smooth: bool = True) -> ShedResult:
+def _shedding_tear(face: Face, spec: ShedTear, time: float, *, smooth: bool = True,
+                   start=None) -> ShedResult:
     if spec.kind != "shed":
         raise InputError(f"kind: shedding_tear needs a 'shed' tear spec, got {spec.kind!r}")
-    path = tear_path(face, spec)
+    path = tear_path(face, spec, start)
     n_skin = len(face.skin.vertices)
     if not spec.timing.active(time):
         return ShedResult(_empty_mesh(), 0.0, path.points, path.length, np.zeros(n_skin, np.float32))

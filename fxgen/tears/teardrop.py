@@ -28,6 +28,8 @@ __all__ = [
     "DROP_TO_WORLD",
     "DripState",
     "drip_state",
+    "drop_rotation",
+    "hangs_from_margin",
     "place_teardrop",
     "teardrop",
     "teardrop_vertices",
@@ -47,6 +49,17 @@ MAX_PUSH_MM: float = 20.0
 _HANG_SAMPLES: int = 4
 #: Drop resolution of the first, cheap clearance iterations.
 _COARSE_RESOLUTION: tuple[int, int] = (8, 12)
+#: Where along the lower lid (0 inner end, 1 outer end) a drop with no anchor hangs from the
+#: lid margin when no pool on its side says where it overflows.
+MARGIN_HANG_AT: float = 0.5
+#: A drop hanging from the lid margin: its axis stays in front of the skin by this fraction of
+#: the drop's radius at each height (its thin neck can touch the margin, its body hangs clear)...
+AXIS_CLEARANCE: float = 0.4
+#: ...and by at least this much, mm...
+AXIS_MIN_CLEARANCE_MM: float = 0.05
+#: ...and where its body would reach into the skin it rests against the skin instead, its back
+#: this deep (mm) inside it: water touching skin with no air gap (as a shedding tear's base).
+DROP_EMBED_MM: float = 0.04
 
 
 def _check_t(t) -> float:
@@ -193,6 +206,10 @@ class DripState:
     attached : bool
     exists : bool
         False once it has fallen ``fall_limit_mm`` or reached the skin below.
+    margin_axis : (3,) float or None
+        For a drop hanging from the lower lid margin (resting against the lid, see
+        :func:`place_teardrop`), the way its axis points (leaning forward from world -y); None
+        for a drop hanging from a landmark.
     """
 
     t: float
@@ -200,6 +217,12 @@ class DripState:
     fall_mm: float
     attached: bool
     exists: bool
+    margin_axis: np.ndarray | None = None
+
+    @property
+    def on_margin(self) -> bool:
+        """Whether it hangs from the lower lid margin."""
+        return self.margin_axis is not None
 
 
 def _drop_world(spec: DripTear, t: float, hang: np.ndarray, fall: float) -> np.ndarray:
@@ -255,10 +278,132 @@ def _hang_point(face: Face, spec: DripTear) -> np.ndarray:
     return hang
 
 
-def drip_state(face: Face, spec: DripTear, time: float) -> DripState:
-    """The drip's paper time, hang point and fall at animation ``time`` (see :func:`place_teardrop`)."""
+def hangs_from_margin(face: Face, spec: DripTear) -> bool:
+    """Whether the drip hangs from the lower lid margin: no ``drop.anchor`` and a face whose lid
+    margin can be found (:func:`fxgen.tears.meniscus.has_lid_margin`)."""
+    from fxgen.tears.meniscus import has_lid_margin
+
+    return spec.drop.anchor is None and has_lid_margin(face, spec.suffix)
+
+
+def _axis_points(spec: DripTear, t: float, hang: np.ndarray, fall: float, axis=None, k: int = 16):
+    """Points on the drop's axis (k, 3) from its leading end to its neck, and the drop's radius
+    at each (k,); ``axis`` (3,) is the way it hangs (default world -y)."""
+    d = spec.drop
+    g = np.array([0.0, -1.0, 0.0]) if axis is None else np.asarray(axis)
+    u = np.linspace(0.0, np.pi / 2, k)
+    z = d.beta * t * np.cos(u) + d.lam * t
+    r = d.alpha * np.sin(u) * np.cos(u) / t
+    return hang[None, :] + np.outer(z, g) - np.array([0.0, fall, 0.0]), r
+
+
+def _axis_clearance(r: np.ndarray) -> np.ndarray:
+    return np.maximum(AXIS_CLEARANCE * r, AXIS_MIN_CLEARANCE_MM)
+
+
+def drop_rotation(axis) -> np.ndarray:
+    """The proper rotation (3, 3) from the drop's frame to the world that takes its local z (the
+    way it falls) to ``axis`` and keeps its local x as near world x as it can:
+    :data:`DROP_TO_WORLD` for ``axis = -y``."""
+    g = np.asarray(axis, dtype=np.float64)
+    g = g / np.linalg.norm(g)
+    x = np.array([1.0, 0.0, 0.0]) - g[0] * g
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(g, x), g], axis=1)
+
+
+#: A margin-hung drop hangs from the first skin point below the margin's apex whose normal's
+#: upward component is at most this (the skin there faces forward).
+FRONT_EDGE_NY: float = 0.2
+#: The most a margin-hung drop leans forward from the vertical to hang clear of the lid, radians.
+MAX_LEAN: float = np.radians(60.0)
+
+
+def _near_patch(face: Face, pts: np.ndarray, reach: float) -> SkinPatch:
+    verts = np.asarray(face.skin.vertices, dtype=np.float64)
+    lo, hi = pts.min(axis=0) - reach, pts.max(axis=0) + reach
+    return SkinPatch(verts, face.skin.faces, crop_faces(verts, face.skin.faces, lo, hi))
+
+
+def _margin_hang(face: Face, spec: DripTear, at: float):
+    """Hang point (3,) and axis (3,) of a drop on the lower lid margin.
+
+    The drop hangs from the margin's front edge at ``at`` of the lid (the first skin point down
+    the anterior face from the apex that faces forward, :data:`FRONT_EDGE_NY`),
+    :data:`AXIS_MIN_CLEARANCE_MM` off the skin along its normal, so its neck touches the margin;
+    its axis leans forward from
+    the vertical (toward the anterior lid face's horizontal normal), no more than it must, so
+    that for every shape it takes while attached the axis is in front of the skin by
+    :data:`AXIS_CLEARANCE` of the drop's radius at each height: the body hangs in front of the
+    lid, resting on it (see :func:`place_teardrop`)."""
+    from fxgen.tears.meniscus import lid_station
+
+    d, tm = spec.drop, spec.timing
+    margin, front, _ = lid_station(face, spec.suffix, at)
+    t_det = tm.paper_t(tm.onset + d.detach_after_s)
+    reach = (d.beta + d.lam) * t_det + d.alpha / (2 * tm.t0) + 5.0
+    patch = _near_patch(face, margin[None], reach)
+    # the margin's front edge: from the apex down the anterior face to where the skin first
+    # faces forward (a drop cannot hang from the top of the lid, only from its front)
+    f = np.linspace(0.0, 1.0, 21)[:, None]
+    cp, _, tri, bary = patch.closest(margin + f * (front - margin))
+    n = patch.normal_at(tri, bary)
+    k = int(np.argmax(n[:, 1] <= FRONT_EDGE_NY)) if np.any(n[:, 1] <= FRONT_EDGE_NY) else len(f) - 1
+    hang = cp[k] + AXIS_MIN_CLEARANCE_MM * n[k]
+    fwd = np.array([n[-1, 0], 0.0, n[-1, 2]])
+    fwd = fwd / np.linalg.norm(fwd) if np.linalg.norm(fwd) > 0.2 else np.array([0.0, 0.0, 1.0])
+    ts = [tm.paper_t(x) for x in np.linspace(tm.onset, tm.onset + d.detach_after_s, _HANG_SAMPLES)]
+    lean = 0.0
+    for _ in range(60):
+        g = -np.cos(lean) * np.array([0.0, 1.0, 0.0]) + np.sin(lean) * fwd
+        pts = [_axis_points(spec, t, hang, 0.0, g) for t in ts]
+        need = np.concatenate([_axis_clearance(r) for _, r in pts])
+        axis = np.vstack([p for p, _ in pts])
+        short = need - patch.signed_distance(axis)
+        worst = int(np.argmax(short))
+        if short[worst] <= 1e-6:
+            break
+        arm = max(float(np.linalg.norm(axis[worst] - hang)), 0.2)
+        lean += float(np.arctan2(short[worst], arm)) + 1e-4
+        if lean > MAX_LEAN:
+            raise InputError(f"tear {spec.label!r}: no room below the lower lid margin for the "
+                             f"drop to hang; give drop.anchor or a smaller drop")
+    hang.setflags(write=False)
+    g.setflags(write=False)
+    return hang, g
+
+
+def _rest_on_skin(face: Face, verts: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """``verts`` with each one that lies deeper than ``DROP_EMBED_MM`` inside the skin moved
+    toward its ring's centre (on the drop's axis, outside the skin) until it is that deep: the
+    drop's back rests against the skin. Each ring stays star-shaped about its centre."""
+    patch = _near_patch(face, verts, 3.0)
+    sd = patch.signed_distance(verts)
+    bad = np.flatnonzero(sd < -DROP_EMBED_MM)
+    if not len(bad):
+        return verts
+    c, q = centres[bad], verts[bad]
+    lo, hi = np.zeros(len(bad)), np.ones(len(bad))
+    for _ in range(18):  # bisection on the scale about the centre: sd is -DROP_EMBED_MM between
+        mid = 0.5 * (lo + hi)
+        inside = patch.signed_distance(c + mid[:, None] * (q - c)) < -DROP_EMBED_MM
+        hi = np.where(inside, mid, hi)
+        lo = np.where(inside, lo, mid)
+    out = verts.copy()
+    out[bad] = c + lo[:, None] * (q - c)
+    return out
+
+
+def drip_state(face: Face, spec: DripTear, time: float, *, margin_at: float | None = None) -> DripState:
+    """The drip's paper time, hang point and fall at animation ``time`` (see :func:`place_teardrop`).
+
+    ``margin_at``: where along the lower lid (0 inner end, 1 outer end) a drop that hangs from
+    the lid margin hangs (default :data:`MARGIN_HANG_AT`; a pool on the same side gives its
+    ``overflow_at``)."""
     if spec.kind != "drip":
         raise InputError(f"kind: place_teardrop needs a 'drip' tear spec, got {spec.kind!r}")
+    if hangs_from_margin(face, spec):
+        return _margin_state(face, spec, time, MARGIN_HANG_AT if margin_at is None else margin_at)
     d, tm = spec.drop, spec.timing
     anchor = face.landmark(spec.anchor)
     if not tm.active(time):
@@ -285,13 +430,43 @@ def drip_state(face: Face, spec: DripTear, time: float) -> DripState:
     return DripState(t, hang, fall, attached, exists)
 
 
-def place_teardrop(face: Face, spec: DripTear, time: float) -> trimesh.Trimesh | None:
+def _margin_state(face: Face, spec: DripTear, time: float, at: float) -> DripState:
+    d, tm = spec.drop, spec.timing
+    hang, g = face.memo(("drip_margin_hang", spec.model_dump_json(), float(at)),
+                        lambda: _margin_hang(face, spec, float(at)))
+    if not tm.active(time):
+        return DripState(tm.t0, hang, 0.0, True, False, g)
+    t = tm.paper_t(time)
+    tau = float(time) - tm.onset - d.detach_after_s
+    attached = tau <= 0
+    fall = 0.0 if attached else 0.5 * GRAVITY_MM_S2 * tau * tau
+    exists = fall < d.fall_limit_mm
+    if exists and not attached:
+        # it slides down the lid resting on the skin, and is gone where the skin bulges into
+        # its axis (it meets the cheek and would run from there)
+        axis, _ = _axis_points(spec, t, hang, fall, g)
+        exists = bool(_near_patch(face, axis, 3.0).signed_distance(axis).min() > 0.0)
+    return DripState(t, hang, fall, attached, exists, g)
+
+
+def place_teardrop(face: Face, spec: DripTear, time: float, *,
+                   margin_at: float | None = None) -> trimesh.Trimesh | None:
     """A dripping teardrop on ``face`` at animation ``time``, in world space.
 
     Placement and motion (decisions):
 
     * Frame: the drop's local z (the way it falls) is world -y; local x is world x and local y
       world z (a proper rotation, :data:`DROP_TO_WORLD`, so the mesh stays outward-facing).
+    * On the lid margin: with no ``drop.anchor``, on a face whose lower lid margin can be found
+      (the scan-based head), the drop hangs from the margin's apex (:func:`fxgen.tears.meniscus.
+      lid_station`, at ``margin_at`` of the lid), its neck touching the margin, its axis leaning
+      forward from the vertical no more than it must to stay in front of the skin by
+      :data:`AXIS_CLEARANCE` of its radius at each height (:func:`_margin_hang`), so the body
+      hangs in front of the lid; where its body would reach into the
+      lid, each ring is pulled in toward its centre until it lies :data:`DROP_EMBED_MM` inside
+      the skin, so the drop rests against the lid below the margin with no air gap. After it
+      lets go it slides down the lid the same way and is gone once the skin (a bulge of the
+      cheek) reaches its axis.
     * Hanging: the drop's frame hangs from the ``drop.anchor`` landmark (default
       ``lower_eyelid_{side}``), snapped to the skin and pushed out along the skin normal just
       far enough that every shape it takes while attached clears the skin by
@@ -327,9 +502,17 @@ def place_teardrop(face: Face, spec: DripTear, time: float) -> trimesh.Trimesh |
     InputError
         Not a drip spec, or no room for the drop to hang.
     """
-    state = drip_state(face, spec, time)
+    state = drip_state(face, spec, time, margin_at=margin_at)
     if not state.exists:
         return None
     verts = _drop_world(spec, state.t, state.hang_point, state.fall_mm)
     nu, nv = spec.drop.resolution
+    if state.on_margin:
+        d = spec.drop
+        local = teardrop_vertices(state.t, alpha=d.alpha, beta=d.beta, lam=d.lam,
+                                  resolution=d.resolution)
+        shift = state.hang_point - np.array([0.0, state.fall_mm, 0.0])
+        verts = local @ drop_rotation(state.margin_axis).T + shift
+        centres = np.outer(local[:, 2], state.margin_axis) + shift  # each ring's centre
+        verts = _rest_on_skin(face, verts, centres)
     return trimesh.Trimesh(vertices=verts, faces=_teardrop_faces(nu, nv), process=False)

@@ -84,7 +84,11 @@ def test03_thin_film_on_skin_has_no_leaks_or_black_speckles(variant, tmp_path):
     assert flush["mean"] / thick["mean"] < 0.8 or flush["min"] < 0.2 * flush["bare_mean"]
 
 
-def test04_wet_skin_is_darker_than_dry(variant):
+def test04_damp_skin_is_glossier_not_darker_than_dry(variant):
+    """Wetness 1 with no water shell: damp skin (a film too thin to model, its optics in the
+    BSDF; see :func:`render.materials.damp_skin_bsdf`). Lekner & Dorf's darkening of the
+    index-matched skin under a thin film is about 1 %, so its mean stays near dry skin's; its
+    water surface concentrates the highlights."""
     face = egg(4)
     stim = stimulus(face, camera=CLOSE_CAMERA, render={"resolution": [48, 48], "spp": 16})
 
@@ -96,4 +100,6 @@ def test04_wet_skin_is_darker_than_dry(variant):
         return render_image(sc, stim.settings)[0]
 
     dry, wet = img(0.0), img(1.0)
-    assert (wet[..., :3] @ LUMA).mean() < 0.95 * (dry[..., :3] @ LUMA).mean()
+    yd, yw = dry[..., :3] @ LUMA, wet[..., :3] @ LUMA
+    assert 0.85 < yw.mean() / yd.mean() < 1.1, (yw.mean(), yd.mean())
+    assert np.percentile(yw, 99.5) > 1.03 * np.percentile(yd, 99.5)

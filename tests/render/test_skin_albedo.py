@@ -29,7 +29,12 @@ def test02_shape_specs_carry_the_albedo_attribute_for_a_landmarked_face():
     assert albedo.shape == (len(face.skin.vertices), 3)
     assert skin.bsdf["base_color"] == {"type": "mesh_attribute", "name": materials.ALBEDO_ATTRIBUTE, "scale": 1.0}
     wet = scene.shape_specs(face, wetness=np.zeros(len(face.skin.vertices)))[0]
-    assert wet.bsdf["bsdf_1"]["base_color"]["scale"] == materials.WET_ALBEDO_SCALE
+    damp = wet.bsdf["bsdf_0"]["bsdf_1"]  # dry -> damp by wetness, in air
+    assert damp["base_color"]["scale"] == pytest.approx(materials.damp_skin_factor(face.skin_tone).mean())
+    under = wet.bsdf["bsdf_1"]  # under a water shell: the immersed albedo, per vertex
+    immersed = materials.ALBEDO_ATTRIBUTE + materials.IMMERSED_SUFFIX
+    assert under["base_color"] == {"type": "mesh_attribute", "name": immersed}
+    assert wet.attributes[immersed] == pytest.approx(materials.immersed_skin_albedo(albedo))
     bare = ellipsoid_head(4, drop=("eye_outer_corner_l", "mouth_corner_l"))
     assert scene.shape_specs(bare)[0].attributes is None
 

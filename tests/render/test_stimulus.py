@@ -69,7 +69,7 @@ def test01_example_specs_load_and_ids_are_stable():
     ("[face]\nparams = { nose_length = 99.0 }\n", r"face.params.*nose_length.*outside its valid range"),
     ("times = [0.0, inf]\n", r"key 'times'.*finite"),
     ("tears = [{ kind = 'drip', drop = { alpha = 1e9 } }]\n", r"tears\[0\].drop.alpha"),
-    ("tears = [{ kind = 'sob' }]\n", r"tears\[0\].*'sob'.*'drip', 'shed', 'mesh'"),
+    ("tears = [{ kind = 'sob' }]\n", r"tears\[0\].*'sob'.*'drip', 'shed', 'pool', 'mesh'"),
     ("[face]\nmesh = 'missing.ply'\n", r"face.mesh.*missing.ply does not exist"),
     ("skin_model = 'marble'\n", r"skin_model"),
     ("tears = ['no_such_tear']\n", r"tears\[0\].*unknown tear preset 'no_such_tear'.*shed_left"),
