@@ -171,6 +171,19 @@ def complexion_densities(face: Face) -> dict[str, np.ndarray] | None:
     return rest.memo(("complexion_densities",), lambda: _complexion(rest))
 
 
+def _eye_ring(v, inner, outer, *, pad: float, up: float, down: float, gain: float):
+    """A soft ring about an eye (the ellipse through its corners widened by ``pad`` mm, ``up`` /
+    ``down`` mm high above / below the corners' midpoint, within 25 mm in depth), ``gain`` at
+    most: ``(density, elliptic radius r, depth mask)`` per vertex."""
+    mid = 0.5 * (inner + outer)
+    ax = 0.5 * abs(outer[0] - inner[0]) + pad
+    dy = v[:, 1] - mid[1]
+    ay = np.where(dy >= 0.0, up, down)
+    r = np.hypot((v[:, 0] - mid[0]) / ax, dy / ay)
+    near = np.abs(v[:, 2] - mid[2]) < 25.0
+    return gain * _smooth_inside((r - 1.0) * min(ax, up), 5.0) * near, r, near
+
+
 def _complexion(face: Face) -> dict[str, np.ndarray]:
     lm = face.landmarks
     v = np.asarray(face.skin.vertices, dtype=np.float64)
@@ -188,13 +201,7 @@ def _complexion(face: Face) -> dict[str, np.ndarray]:
         ecy, ecz = eye_y - 16.0, outer[2] - 88.0
         ell = np.hypot((v[:, 1] - ecy) / 36.0, (v[:, 2] - ecz) / 26.0)
         ear = np.maximum(ear, out_side * _smooth_inside((ell - 1.0) * 20.0, 8.0))
-        mid = 0.5 * (inner + outer)
-        ax = 0.5 * abs(outer[0] - inner[0]) + 7.0
-        dy = v[:, 1] - mid[1]
-        ay = np.where(dy >= 0.0, 9.0, 13.0)
-        r = np.hypot((v[:, 0] - mid[0]) / ax, dy / ay)
-        near = np.abs(v[:, 2] - mid[2]) < 25.0
-        ring = 0.5 * _smooth_inside((r - 1.0) * min(ax, 9.0), 5.0) * near
+        ring, r, near = _eye_ring(v, inner, outer, pad=7.0, up=9.0, down=13.0, gain=0.5)
         hollow = _gauss(v[:, :2], lm[f"lower_eyelid_{side}"][:2] + np.array([0.0, -4.0]),
                         (9.0, 4.0)) * near
         peri = np.maximum(peri, np.maximum(ring, hollow))
@@ -320,13 +327,7 @@ def _redness(face: Face, comp) -> dict[str, np.ndarray]:
     near = _near_eye(face, LID_MARGIN_MM[1] + 1.0)
     for side in ("l", "r"):
         inner, outer = lm[f"eye_inner_corner_{side}"], lm[f"eye_outer_corner_{side}"]
-        mid = 0.5 * (inner + outer)
-        ax = 0.5 * abs(outer[0] - inner[0]) + 6.0
-        dy = v[:, 1] - mid[1]
-        ay = np.where(dy >= 0.0, 8.0, 10.0)
-        r = np.hypot((v[:, 0] - mid[0]) / ax, dy / ay)
-        depth_ok = np.abs(v[:, 2] - mid[2]) < 25.0
-        ring = 0.55 * _smooth_inside((r - 1.0) * min(ax, 8.0), 5.0) * depth_ok
+        ring, r, _ = _eye_ring(v, inner, outer, pad=6.0, up=8.0, down=10.0, gain=0.55)
         corner = _gauss(v, inner, (4.0, 4.0, 6.0))
         margin = np.zeros(len(v))
         if side in near:
