@@ -316,7 +316,7 @@ def _build_layout(rest, groups, seed) -> HairLayout:
     # one hair colour per identity: brows and scalp from black-brown to mid brown (eumelanin
     # times 0.55-1.45, drawn from the seed), the lashes always near black
     shade = float(np.random.default_rng([int(seed), 0x4A1, 99]).uniform(0.55, 1.45))
-    for gi, name in enumerate(groups):
+    for name in groups:
         rng = np.random.default_rng([int(seed), 0x4A1, HAIR_GROUPS.index(name)])
         parts = _nonempty(builders[name](rest, rng))
         if not parts:

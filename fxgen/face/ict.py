@@ -42,14 +42,13 @@ Landmarks
 
 Expressions
     The model's blendshapes (named as ARKit's, with ``_L``/``_R``, plus ``cheekRaiser_L/_R`` and
-    ``PupilDilate_L/_R``: :func:`blendshape_names`) are the face's :class:`Morphs`: the frame
-    source adds ``sum_i w_i(t) * delta_i`` to the skin and every part before the paper's
+    ``PupilDilate_L/_R``: :data:`fxgen.spec.expression.BLENDSHAPE_NAMES`) are the face's
+    :class:`Morphs`: the frame source adds ``sum_i w_i(t) * delta_i`` to the skin and every part before the paper's
     pattern layers are laid on top.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -59,6 +58,7 @@ import numpy as np
 
 from fxgen.constants import DEFAULT_SKIN_TONE
 from fxgen.errors import FxgenError, InputError
+from fxgen.fileio import file_sha256
 from fxgen.spec.expression import BLENDSHAPE_NAMES
 from fxgen.spec.face import (
     HAIR_GROUPS, ICT_DATA_SHA256, ICT_GEOMETRY_VERSION, IDENTITY_LIMIT, IDENTITY_MODES,
@@ -105,14 +105,6 @@ LANDMARKS_FROM_68 = {
 }
 
 
-def _file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 @dataclass(frozen=True, eq=False)
 class Model:
     """The converted ICT-FaceKit data (see ``tools/convert_ict_facekit.py``)."""
@@ -148,7 +140,7 @@ def load_model(path: Path | None = None) -> Model:
     if not path.is_file():
         raise FxgenError(f"the ICT-FaceKit data {str(path)!r} is missing; reinstall fxgen or run "
                          "tools/convert_ict_facekit.py")
-    digest = _file_sha256(path)
+    digest = file_sha256(path)
     if digest != DATA_SHA256:
         raise FxgenError(f"the ICT-FaceKit data {str(path)!r} has sha256 {digest}, expected "
                          f"{DATA_SHA256}: the file is damaged or was changed; reinstall fxgen or "
@@ -175,11 +167,6 @@ def load_model(path: Path | None = None) -> Model:
             landmarks68=z["landmarks68"].astype(np.int64),
         )
 
-
-
-def blendshape_names() -> tuple[str, ...]:
-    """The model's blendshape names, in its order."""
-    return load_model().expression_names
 
 
 def identity_weights(seed: int | None = None, weights=None) -> np.ndarray:
@@ -401,11 +388,8 @@ class Morphs:
         for name, w in weights.items():
             self.check(name)
             if w != 0.0:
-                total += float(w) * self._delta(name)
+                total += float(w) * _expression_delta(name)
         return total
-
-    def _delta(self, name: str) -> np.ndarray:
-        return _expression_delta(name)
 
     def skin_delta(self, weights, coarse=None) -> np.ndarray:
         coarse = self.coarse_delta(weights) if coarse is None else coarse
@@ -415,9 +399,6 @@ class Morphs:
         coarse = self.coarse_delta(weights) if coarse is None else coarse
         return {name: coarse[v0:v1] for name, (v0, v1) in self._ranges.items()}
 
-    def moved_region(self, name: str) -> np.ndarray:
-        """Per fine skin vertex, how far (mm) the blendshape ``name`` at weight 1 moves it."""
-        return np.linalg.norm(self.skin_delta({name: 1.0}), axis=1)
 
 
 @lru_cache(maxsize=64)
