@@ -48,13 +48,16 @@ __all__ = [
 #: Bumped whenever the tear models make different meshes from the same spec (image ids include
 #: it): 2 = a shed tear's path is found on the rest face and carried with the skin; 3 = the
 #: ``pool`` kind (the lower lid's tear meniscus), and on a face with lid margins (the scan-based
-#: head) a drip with no ``drop.anchor`` hangs from the lower lid margin itself.
-TEAR_MODEL_VERSION = 3
+#: head) a drip with no ``drop.anchor`` hangs from the lower lid margin itself; 4 = a filling
+#: pool's air surface bulges (``full_bulge_mm``).
+TEAR_MODEL_VERSION = 4
 #: The kinds of tear fxgen models (a ``mesh`` tear is the user's own).
 TEAR_KINDS: tuple[str, ...] = ("drip", "shed", "pool")
 #: The valid tear meniscus heights, mm: (low, high], low excluded. Clinically 0.2-0.4 mm in
 #: normal eyes, up to about 0.7 mm in reflex tearing; up to 1.5 mm for an eye brimming over.
 MENISCUS_HEIGHT_RANGE_MM: tuple[float, float] = (0.0, 1.5)
+#: A brimming pool's bulge is at most this fraction of its height.
+MAX_POOL_BULGE_FRACTION: float = 0.5
 
 
 class Timing(Model):
@@ -341,6 +344,12 @@ class PoolTear(_FxgenTear):
     full_height_mm : float or None
         The height after the rise, same range; None (the default) keeps the meniscus at
         ``meniscus_height_mm``: a static meniscus.
+    full_bulge_mm : float
+        How far the brimming pool's air surface bulges out (its sagitta beyond the chord
+        between its contact lines, mm) after the rise: a filling eye's meniscus is pinned at the
+        lid margin and swells convex, which is what makes a tear-filled eye glisten. It grows
+        with the rise from 0 (the concave meniscus of a normal eye); at most
+        :data:`MAX_POOL_BULGE_FRACTION` of ``full_height_mm``; ignored for a static meniscus.
     timing : PoolTiming
     overflow_at : float
         Where along the lid (0 = inner end, 1 = outer end) the pool overflows.
@@ -356,6 +365,7 @@ class PoolTear(_FxgenTear):
     kind: Literal["pool"]
     meniscus_height_mm: Number = Field(default=0.3, **_HEIGHT)
     full_height_mm: Number | None = Field(default=None, **_HEIGHT)
+    full_bulge_mm: Number = Field(default=0.0, ge=0.0, le=MENISCUS_HEIGHT_RANGE_MM[1])
     timing: PoolTiming = PoolTiming()
     overflow_at: Number = Field(default=0.3, ge=0.0, le=1.0)
     embed_depth_mm: Number = Field(default=0.04, ge=0.015, le=0.06)
@@ -363,18 +373,37 @@ class PoolTear(_FxgenTear):
     inset_mm: Number = Field(default=1.0, ge=0.0, le=10.0)
     wet_fade_mm: Number = Field(default=0.6, gt=0.0, le=50.0)
 
+    @model_validator(mode="after")
+    def _bulge(self):
+        top = MAX_POOL_BULGE_FRACTION * (self.full_height_mm or 0.0)
+        if self.full_height_mm is not None and self.full_bulge_mm > top:
+            raise ValueError(f"full_bulge_mm = {self.full_bulge_mm:g} is more than "
+                             f"{MAX_POOL_BULGE_FRACTION:g} x full_height_mm = {top:g} mm")
+        return self
+
+    def rise_at(self, time: float) -> float:
+        """How far the rise has gone at animation ``time``, 0 to 1: 0 until onset, then a
+        smoothstep in time to 1 at ``onset + rise_s`` (0 always for a static meniscus)."""
+        if self.full_height_mm is None:
+            return 0.0
+        since = float(time) - self.timing.onset
+        if since <= 0:
+            return 0.0
+        if self.timing.rise_s <= 0:
+            return 1.0
+        x = min(since / self.timing.rise_s, 1.0)
+        return float(x * x * (3.0 - 2.0 * x))
+
     def height_at(self, time: float) -> float:
         """The meniscus height (mm) at animation ``time``: ``meniscus_height_mm`` until onset,
         then a smoothstep in time to ``full_height_mm`` at ``onset + rise_s``."""
         h0 = self.meniscus_height_mm
         h1 = h0 if self.full_height_mm is None else self.full_height_mm
-        since = float(time) - self.timing.onset
-        if since <= 0:
-            return float(h0)
-        if self.timing.rise_s <= 0:
-            return float(h1)
-        x = min(since / self.timing.rise_s, 1.0)
-        return float(h0 + (h1 - h0) * x * x * (3.0 - 2.0 * x))
+        return float(h0 + (h1 - h0) * self.rise_at(time))
+
+    def bulge_at(self, time: float) -> float:
+        """The pool's bulge (mm) at animation ``time``: ``full_bulge_mm`` times the rise."""
+        return float(self.full_bulge_mm * self.rise_at(time))
 
 
 #: One tear of any kind, told apart by its ``kind`` key.

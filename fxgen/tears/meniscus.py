@@ -29,7 +29,12 @@ Cross-section, in each station's plane (coordinates ``rho`` from the axis and ``
    with its control point where the walls' tangent lines at the contacts meet (the groove if
    that fails) and weight ``sin(beta / 2)`` (``beta`` the angle there): a concave arc tangent to
    both walls, i.e. water meeting skin and eye at zero contact angle, exactly circular where the
-   arms are equal.
+   arms are equal. A **brimming** pool (``bulge_mm`` > 0: an eye filling before a tear sheds,
+   its contact lines pinned while the water keeps coming) has that surface lifted out of the
+   groove by a parabola across the section, so that its middle stands ``bulge_mm`` out of the
+   chord between the contacts: convex, the swollen, glistening lid line of a tear-filled eye.
+   Where a wall runs on past a contact over the pool (narrow grooves near the corners) the lift
+   stops at half the clearance to it.
 6. The **wetted boundary** between the contacts (through the groove) is resampled by arc length
    and moved ``embed_depth_mm`` into the surface it lies on (stretched by one over the cosine of
    the surface's tilt out of the plane): water touches skin and eye with no air gap, as a
@@ -52,6 +57,7 @@ import trimesh
 
 from fxgen.errors import FxgenError, InputError
 from fxgen.face.model import Face
+from fxgen.spec.tear import MAX_POOL_BULGE_FRACTION
 
 __all__ = [
     "END_TAPER",
@@ -73,6 +79,8 @@ log = logging.getLogger(__name__)
 END_TAPER: float = 0.5
 #: Length (mm, along the lid) over which the height tapers at each end.
 TAPER_MM: float = 2.0
+#: Over the first this many mm of bulge the concave air surface turns into the convex one.
+BULGE_BLEND_MM: float = 0.1
 #: How far past the lid margin's apex the meniscus may reach on the lid, mm.
 LID_ARM_BEYOND_MARGIN_MM: float = 0.0
 #: The walls' tangents at the contacts are taken over this much of the wall behind them, mm.
@@ -193,6 +201,13 @@ def _cast(origin, dirs, segs):
     t = np.where(valid, t, np.inf)
     idx = np.argmin(t, axis=1)
     return t[np.arange(len(dirs)), idx], np.where(np.isfinite(t.min(axis=1)), idx, -1)
+
+
+def _cast_each(origins, d, segs):
+    """First hits of 2-d rays from each of ``origins`` (q, 2) along one direction ``d`` (2,):
+    (t (q,), segment index (q,)); t = inf on a miss."""
+    hits = [_cast(o, d[None], segs) for o in origins]
+    return np.array([t[0] for t, _ in hits]), np.array([i[0] for _, i in hits])
 
 
 def _arc(p):
@@ -544,9 +559,9 @@ def _profile(s: _Station, height: float, n_arm: int, where: str):
     return bottom, n2, n3, te, tl
 
 
-def meniscus_mesh(face: Face, suffix: str, height_mm, *, embed_depth_mm: float = 0.05,
-                  stations: int = 48, inset_mm: float = 1.0, n_arm: int = 6,
-                  n_top: int = 10, where: str = "meniscus") -> Meniscus:
+def meniscus_mesh(face: Face, suffix: str, height_mm, *, bulge_mm: float = 0.0,
+                  embed_depth_mm: float = 0.05, stations: int = 48, inset_mm: float = 1.0,
+                  n_arm: int = 6, n_top: int = 10, where: str = "meniscus") -> Meniscus:
     """The lower-lid tear meniscus of eye ``suffix`` on ``face`` (module text).
 
     Parameters
@@ -557,6 +572,11 @@ def meniscus_mesh(face: Face, suffix: str, height_mm, *, embed_depth_mm: float =
     height_mm : float
         The meniscus height (distance between its contact lines on the eyeball and the lid)
         along the middle of the lid, > 0; it tapers to :data:`END_TAPER` of that at the ends.
+    bulge_mm : float
+        0 (the default): the concave air surface of a meniscus at zero contact angle. More: a
+        brimming pool whose contact lines are pinned while it keeps filling, so that its air
+        surface bulges out convexly, by this sagitta (mm, beyond the chord between the contacts)
+        along the middle of the lid, tapering with the height at the ends.
     embed_depth_mm : float
         How deep the wetted boundary lies inside the skin and the eyeball.
     stations, inset_mm : int, float
@@ -577,6 +597,10 @@ def meniscus_mesh(face: Face, suffix: str, height_mm, *, embed_depth_mm: float =
     height = float(height_mm)
     if not np.isfinite(height) or height <= 0:
         raise InputError(f"{where}: the meniscus height must be > 0 mm, got {height_mm!r}")
+    bulge = float(bulge_mm)
+    if not np.isfinite(bulge) or bulge < 0 or bulge > MAX_POOL_BULGE_FRACTION * height:
+        raise InputError(f"{where}: the pool's bulge must be in [0, {MAX_POOL_BULGE_FRACTION:g} x the "
+                         f"height = {MAX_POOL_BULGE_FRACTION * height:.2f}] mm, got {bulge_mm!r}")
     lm = lid_margin(face, suffix, stations=stations, inset_mm=inset_mm)
     fr = lm.frame
     n = len(lm.stations)
@@ -598,6 +622,28 @@ def meniscus_mesh(face: Face, suffix: str, height_mm, *, embed_depth_mm: float =
         tau = np.linspace(0.0, 1.0, n_top + 2)[1:-1, None]
         b0, b1, b2 = (1 - tau) ** 2, 2 * w * tau * (1 - tau), tau ** 2
         top = (b0 * tl + b1 * K + b2 * te) / (b0 + b1 + b2)
+        if bulge > 0:
+            # a brimming pool: the concave surface lifted out, away from the groove, by a
+            # parabola in tau, so that its middle lies ``sag`` out of the chord between the
+            # contacts (r: blends from the concave surface over the first BULGE_BLEND_MM). Lifted
+            # from the concave surface rather than drawn from the chord: where an arm is long
+            # the chord cuts through the convex eyeball.
+            chord_d = te - tl
+            out = _unit(np.array([chord_d[1], -chord_d[0]]))
+            if out @ (s.groove - 0.5 * (te + tl)) > 0:
+                out = -out
+            sag = bulge * heights[i] / height
+            r = min(sag / BULGE_BLEND_MM, 1.0)
+            mid = (0.25 * tl + 0.5 * w * K + 0.25 * te) / (0.5 + 0.5 * w)
+            depth = float((mid - 0.5 * (te + tl)) @ out)  # < 0: the concave surface's sagitta
+            shape = 4.0 * tau * (1.0 - tau)
+            # where a wall runs on past a contact over the pool (a narrow groove near the eye
+            # corners), the lift stops at half the clearance to it
+            walls = np.concatenate([np.stack([c[:-1], c[1:]], axis=1)
+                                    for c in (s.eye_chain, s.lid_chain)])
+            clear, _ = _cast_each(top, out, walls)
+            lift = min(r * (sag - depth), float(np.min(0.5 * clear / shape[:, 0])))
+            top = top + lift * shape * out
         rings.append(np.vstack([bottom_w, lm.to_world(i, top)]))
         eye_c.append(lm.to_world(i, te)[0])
         lid_c.append(lm.to_world(i, tl)[0])
@@ -692,6 +738,7 @@ def pool_tear(face: Face, spec, time: float) -> tuple[Meniscus, np.ndarray]:
         raise InputError(f"{where}: a pool needs a face with eyeballs and lids that wrap them "
                          f"(the scan-based head, face model 'ict'); this face ({face.source}) "
                          f"has no eye_{spec.suffix}.outer and lacrimal_{spec.suffix} parts")
-    men = meniscus_mesh(face, spec.suffix, spec.height_at(time), embed_depth_mm=spec.embed_depth_mm,
+    men = meniscus_mesh(face, spec.suffix, spec.height_at(time), bulge_mm=spec.bulge_at(time),
+                        embed_depth_mm=spec.embed_depth_mm,
                         stations=spec.stations, inset_mm=spec.inset_mm, where=where)
     return men, pool_wetness(face, men.wet_points, spec.wet_fade_mm)

@@ -222,3 +222,54 @@ def test13_labels_and_version():
     assert default_tear("pool", "right").side == "right"
     assert tear_labels([load_tear("pool_left"), load_tear("pool_left"), load_tear("shed_left")]) \
         == ["pool_left", "pool_left_1", "shed_left"]
+
+
+def _sagitta(men) -> np.ndarray:
+    """Per station: how far the air surface's middle lies out of the chord between the contact
+    lines (mm; > 0 convex, away from the groove; < 0 concave, toward it)."""
+    v = np.asarray(men.mesh.vertices)[: len(men.height_mm) * men.ring].reshape(-1, men.ring, 3)
+    top = v[:, men.n_bottom:]
+    te, tl = men.eye_contact, men.lid_contact
+    chord = te - tl
+    c_hat = chord / np.linalg.norm(chord, axis=1, keepdims=True)
+    groove = v[:, men.n_bottom // 2]
+    out = 0.5 * (te + tl) - groove
+    out -= np.einsum("kd,kd->k", out, c_hat)[:, None] * c_hat
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    # the air-surface vertex whose projection on the chord is nearest its middle
+    s = np.einsum("kjd,kd->kj", top - tl[:, None], c_hat) / np.linalg.norm(chord, axis=1)[:, None]
+    j = np.argmin(np.abs(s - 0.5), axis=1)
+    mid = top[np.arange(len(top)), j]
+    return np.einsum("kd,kd->k", mid - 0.5 * (te + tl), out)
+
+
+@pytest.mark.parametrize("bulge", [0.3, 0.5])
+def test14_a_brimming_pool_bulges_convex_and_stays_outside_skin_and_eye(face, bulge):
+    flat = meniscus_mesh(face, "l", 1.0)
+    men = meniscus_mesh(face, "l", 1.0, bulge_mm=bulge)
+    _closed(men.mesh)
+    assert men.mesh.volume > flat.mesh.volume
+    np.testing.assert_allclose(men.height_mm, flat.height_mm)  # same contact lines
+    mid = len(men.height_mm) // 2
+    assert np.median(_sagitta(flat)[mid - 5:mid + 5]) < 0  # a normal meniscus is concave
+    # the middle of the lid: the sagitta, at the air-surface vertex nearest the chord's middle
+    # (the rational curve's vertices are not evenly spaced, hence 10 %)
+    np.testing.assert_allclose(_sagitta(men)[mid - 5:mid + 5], bulge, rtol=0.1)
+    v = np.asarray(men.mesh.vertices)
+    top = v[: len(men.height_mm) * men.ring].reshape(-1, men.ring, 3)[:, men.n_bottom:].reshape(-1, 3)
+    assert penetration_depth(face.skin, top).max() < 0.02
+    assert penetration_depth(face.parts["eye_l.outer"].mesh, top).max() < 0.02
+
+
+def test15_the_pool_swells_as_it_rises_and_its_bulge_is_bounded(face):
+    spec = load_tear("pool_left")
+    assert spec.bulge_at(0.0) == 0.0 and spec.full_bulge_mm > 0
+    assert spec.bulge_at(99.0) == pytest.approx(spec.full_bulge_mm)
+    half = spec.timing.onset + 0.5 * spec.timing.rise_s
+    assert spec.bulge_at(half) == pytest.approx(0.5 * spec.full_bulge_mm)
+    static = tear_from_dict({"kind": "pool", "full_bulge_mm": 0.3})
+    assert static.bulge_at(99.0) == 0.0  # a static meniscus keeps its concave surface
+    with pytest.raises(InputError, match="full_bulge_mm"):
+        tear_from_dict({"kind": "pool", "full_height_mm": 0.6, "full_bulge_mm": 0.4}, where="x.toml")
+    with pytest.raises(InputError, match="bulge"):
+        meniscus_mesh(face, "l", 0.4, bulge_mm=0.3)
