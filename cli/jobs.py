@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import gc
 import json
-from collections import OrderedDict
 import logging
 import resource
 import time as _time
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
@@ -141,6 +141,37 @@ def _header(stim, renderer, image_id: str, time: float, with_tear: bool, nonfini
     return header
 
 
+#: The variance image's ``estimator`` header attribute.
+VARIANCE_ESTIMATOR = ("per-sample variance of the pixel's radiance samples, E[x^2] - E[x]^2 "
+                      "over its spp samples (box filter; not divided by spp), clamped at 0; "
+                      "with independent samples the variance of the pixel's mean is about "
+                      "this / spp (unbiased: this / (spp - 1)), with a stratified sampler less")
+
+
+def _variance_header(header: dict, renderer, exr_name: str) -> dict:
+    """The variance image's header: the image's (its spec, versions, seed, ``spp``), what the
+    numbers are, and which image they belong to."""
+    s = renderer.settings
+    out = {k: v for k, v in header.items() if k not in ("tone_mapping", "nonfinite_pixels")}
+    out.update(variance_of=exr_name, estimator=VARIANCE_ESTIMATOR,
+               integrator=renderer.integrator, sampler=s.sampler, rfilter=s.rfilter,
+               spp=str(s.spp), quantity="R, G, B: variance of the linear R, G, B radiance")
+    return out
+
+
+def _write_with_variance(stage: Path, stem: str, img: Image, renderer, header: dict,
+                         channels: dict):
+    """:func:`outputs.results.write_image` of one rendered image, with its variance image where
+    it has one."""
+    s = renderer.settings
+    variance_header = None
+    if img.variance is not None:
+        variance_header = _variance_header(header, renderer, f"{stem}.exr")
+    return write_image(stage, stem, img.rgba, channels=channels, header=header,
+                       exposure_ev=s.exposure_ev, background=s.background, bits=s.png_bits,
+                       variance=img.variance, variance_header=variance_header)
+
+
 def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool,
            diff_mask=None) -> tuple[dict, np.ndarray]:
     """Write one image into ``stage``: its manifest row and its display image's code values."""
@@ -157,13 +188,17 @@ def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool
         log.warning("%s: %d pixels were NaN/inf (written as 0)", label, nonfinite)
     s = stim.settings
     rgba = img.rgba
-    written = write_image(stage, image_stem(label, image_id), rgba, channels=channels,
-                          header=_header(stim, renderer, image_id, time, with_tear, nonfinite),
-                          exposure_ev=s.exposure_ev, background=s.background, bits=s.png_bits)
+    written = _write_with_variance(stage, image_stem(label, image_id), img, renderer,
+                                   _header(stim, renderer, image_id, time, with_tear, nonfinite),
+                                   channels)
+    files = {"png": written.png, "exr": written.exr,
+             "png_sha256": written.png_sha256, "exr_sha256": written.exr_sha256}
+    if written.variance_exr is not None:
+        files.update(variance_exr=written.variance_exr,
+                     variance_exr_sha256=written.variance_exr_sha256)
     return {
         "image_id": image_id, "label": label, "tear": "with" if with_tear else "without",
-        "time": float(time), "png": written.png, "exr": written.exr,
-        "png_sha256": written.png_sha256, "exr_sha256": written.exr_sha256,
+        "time": float(time), **files,
         "spp": s.spp, "seed": s.seed, "resolution": "x".join(str(v) for v in s.resolution),
         "integrator": s.integrator, "variant": renderer.choice.variant,
         "render_seconds": round(img.seconds, 3), "mean_luminance": float(luminance(rgba).mean()),
@@ -231,7 +266,8 @@ def render_stimulus(stim, out_dir, *, pair: bool = True, face=None, variant: str
     """Render a resolved stimulus at each of its times into ``out_dir``.
 
     Writes each distinct image once, as ``<label>_<image id>.exr`` / ``.png`` (the with-tear
-    image, and with ``pair`` the without-tear one), and ``<name>_<stimulus id>.json``: the full
+    image, and with ``pair`` the without-tear one; with ``render.variance`` each with its
+    ``.variance.exr``), and ``<name>_<stimulus id>.json``: the full
     spec, versions, every image and every pair (by its images' ids) with its metrics.
     ``face`` is the face when the stimulus was resolved with a fingerprint of one.
     """
@@ -525,7 +561,8 @@ def animate(stim, out_dir, *, times=None, mode: str = "inplace", fps: float = 25
 def preview(stimuli, out_dir, *, face=None, variant: str | None = None,
             what: str = "output folder") -> list[dict]:
     """``fxgen preview``: each resolved stimulus (one per camera view, named after it) rendered
-    with its tears to ``<view>.exr`` and ``<view>.png`` in ``out_dir``; the face is built once
+    with its tears to ``<view>.exr`` and ``<view>.png`` (with ``render.variance`` also
+    ``<view>.variance.exr``) in ``out_dir``; the face is built once
     (``face``: the face given in code that the stimuli were resolved with)."""
     out = check_output_folder(out_dir, what=what)
     faces = FaceCache(face)
@@ -538,17 +575,17 @@ def preview(stimuli, out_dir, *, face=None, variant: str | None = None,
             frame = source.at(t)
             frame.check_tears()
             img = renderer.render(frame, with_tear=True)
-            s = stim.settings
-            written = write_image(
-                stage, stim.name, img.rgba,
-                channels={"tear_mask": img.tear_mask, "depth.Z": img.depth,
-                          "normal.X": img.normal[..., 0], "normal.Y": img.normal[..., 1],
-                          "normal.Z": img.normal[..., 2]},
-                header=_header(stim, renderer, stim.image_id(t, True), t, True, img.nonfinite),
-                exposure_ev=s.exposure_ev, background=s.background, bits=s.png_bits)
+            written = _write_with_variance(
+                stage, stim.name, img, renderer,
+                _header(stim, renderer, stim.image_id(t, True), t, True, img.nonfinite),
+                {"tear_mask": img.tear_mask, "depth.Z": img.depth,
+                 "normal.X": img.normal[..., 0], "normal.Y": img.normal[..., 1],
+                 "normal.Z": img.normal[..., 2]})
             views.append({"view": stim.name, "exr": out / written.exr, "png": out / written.png,
                           "seconds": img.seconds, "variant": renderer.choice.variant,
                           "variant_reason": renderer.choice.reason})
+            if written.variance_exr is not None:
+                views[-1]["variance_exr"] = out / written.variance_exr
     return views
 
 

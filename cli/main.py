@@ -258,6 +258,8 @@ def _stimulus_overrides(args) -> tuple[dict, dict]:
         options["render.resolution"] = f"--resolution {args.resolution[0]}x{args.resolution[1]}"
     if getattr(args, "variant", None) is not None:
         render["variant"], options["render.variant"] = args.variant, f"--variant {args.variant}"
+    if getattr(args, "variance", False):
+        render["variance"], options["render.variance"] = True, "--variance"
     out = {"render": render} if render else {}
     if getattr(args, "times", None):
         out["times"], options["times"] = list(args.times), "--times"
@@ -454,6 +456,14 @@ def cmd_bench(args) -> int:
     return bench.run(args)
 
 
+def cmd_diff(args) -> int:
+    """``fxgen diff``: idiff's exit codes (0 pass, 1 warning, 2 failure, 3 different size, 4 could
+    not compare, usage errors included), not the ones above; see :mod:`cli.diff`."""
+    from cli import diff
+
+    return diff.run(args)
+
+
 # -- the parser ---------------------------------------------------------------------------------
 
 
@@ -515,6 +525,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel")
     p.add_argument("--variant", default=None, help="Mitsuba variant or auto")
     p.add_argument("--time", type=float, default=1.0, help="animation time in seconds (default 1)")
+    p.add_argument("--variance", action="store_true",
+                   help="also write each image's per-sample variance, <image>.variance.exr")
     _add_expression_and_tear(p, what="on the face at --time")
 
     p = add("mesh", cmd_mesh, "write an animated face: PLY frames, animation.glb and manifest.json")
@@ -535,6 +547,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("render", cmd_render, "render a stimulus spec to EXR + PNG (--pair: with and without its tears)")
     _stimulus_args(p)
     p.add_argument("--pair", action="store_true", help="also render the without-tear image of each time")
+    p.add_argument("--variance", action="store_true",
+                   help="also write each image's per-sample variance, <image>.variance.exr")
 
     p = add("animate", cmd_animate, "render a stimulus as frames, GIF and MP4, updating the scene in place")
     _stimulus_args(p)
@@ -551,6 +565,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", default=None, help="Mitsuba variant or auto")
     p.add_argument("--replace", action="store_true",
                    help="render into a folder another study owns, removing that study's files first")
+    p.add_argument("--variance", action="store_true",
+                   help="also write each image's per-sample variance, <image>.variance.exr")
 
     p = add("export-scene", cmd_export_scene, "write a stimulus's scene as Mitsuba XML plus PLY meshes")
     _stimulus_args(p)
@@ -562,6 +578,12 @@ def build_parser() -> argparse.ArgumentParser:
     from cli.bench import add_arguments
 
     add_arguments(p)
+
+    p = add("diff", cmd_diff, "compare two images or two stimulus sets: idiff's thresholds and "
+            "exit codes, FLIP, SSIM, CIEDE2000, statistical tests of noisy renders")
+    from cli.diff import add_arguments as add_diff_arguments
+
+    add_diff_arguments(p)
     return parser
 
 

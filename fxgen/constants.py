@@ -16,3 +16,6 @@ LUMA_REC709: tuple[float, float, float] = (0.2126, 0.7152, 0.0722)
 DEFAULT_SKIN_TONE: float = 0.3
 #: A point given for the skin (a landmark, a tear's waypoint) may lie this far off it, mm.
 SNAP_TOLERANCE_MM: float = 5.0
+#: A render's variance image (per-sample variance of R, G, B, header ``spp``) lies beside
+#: ``NAME.exr`` as ``NAME`` + this (written by ``outputs``, read by ``render.compare``).
+VARIANCE_SUFFIX: str = ".variance.exr"

@@ -3,7 +3,8 @@
 * :func:`check_output_folder` is called before anything renders: a file in the way, or a folder
   that cannot be written, is an error at once, not after the rendering.
 * :func:`write_image` writes one image as a linear EXR (RGB, alpha, the extra channels, the
-  header) and a display PNG, and returns their names and checksums.
+  header) and a display PNG (and, when given, its variance as ``<stem>.variance.exr``:
+  :func:`variance_name`), and returns their names and checksums.
 * :func:`image_stem` is an image's file name: a readable label and the image id.
 
 Every command writes into a staging folder (:func:`fxgen.fileio.staged_dir`) that is moved into
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fxgen.constants import VARIANCE_SUFFIX
 from fxgen.errors import InputError
 from fxgen.fileio import atomic_path, file_sha256
 from outputs import images
@@ -31,6 +33,7 @@ __all__ = [
     "check_output_folder",
     "csv_text",
     "image_stem",
+    "variance_name",
     "write_image",
     "write_json",
     "write_text",
@@ -62,37 +65,69 @@ def image_stem(label: str, image_id: str) -> str:
     return f"{label}_{image_id}"
 
 
+
+
+def variance_name(exr_name: str) -> str:
+    """The file name of the variance image beside the image ``exr_name``
+    (``a_1f2e.exr`` -> ``a_1f2e.variance.exr``)."""
+    if not exr_name.endswith(".exr"):
+        raise ValueError(f"{exr_name!r}: expected the name of an .exr image")
+    return exr_name[: -len(".exr")] + VARIANCE_SUFFIX
+
+
 @dataclass(frozen=True, eq=False)
 class WrittenImage:
     """One image written: its file names (in the folder it was written to), their SHA-256, and
-    the display image's code values (h, w, 3) as the PNG holds them."""
+    the display image's code values (h, w, 3) as the PNG holds them; ``variance_exr`` and its
+    checksum where a variance image was written beside it."""
 
     exr: str
     png: str
     exr_sha256: str
     png_sha256: str
     display: np.ndarray
+    variance_exr: str | None = None
+    variance_exr_sha256: str | None = None
 
 
 def write_image(folder, stem: str, rgba: np.ndarray, *, channels: dict, header: dict,
-                exposure_ev: float, background, bits: int) -> WrittenImage:
+                exposure_ev: float, background, bits: int, variance: np.ndarray | None = None,
+                variance_header: dict | None = None) -> WrittenImage:
     """Write ``<stem>.exr`` (linear RGBA, ``channels``, string ``header``) and ``<stem>.png``
     (the display image: linear times ``2**exposure_ev`` over ``background``, sRGB) in
-    ``folder``."""
+    ``folder``.
+
+    ``variance`` (h, w, 3), when given, goes to ``<stem>.variance.exr``: channels R, G, B
+    (float32, the per-sample variance of each linear channel, not divided by spp) with the
+    string header ``variance_header`` (which should hold ``spp``).
+    """
     folder = Path(folder)
     chans = {"R": rgba[..., 0], "G": rgba[..., 1], "B": rgba[..., 2], "A": rgba[..., 3],
              **channels}
     exr = images.write_exr(folder / f"{stem}.exr", chans, header)
     codes = images.display_codes(rgba, background=background, exposure_ev=exposure_ev, bits=bits)
     png = images.write_encoded_png(folder / f"{stem}.png", codes)
-    return WrittenImage(exr.name, png.name, file_sha256(exr), file_sha256(png), codes)
+    var_name = var_sha = None
+    if variance is not None:
+        if variance.shape != rgba.shape[:2] + (3,):
+            raise ValueError(f"variance of shape {variance.shape} for an image of "
+                             f"{rgba.shape[:2]}: expected (h, w, 3)")
+        var = images.write_exr(folder / variance_name(exr.name),
+                               {c: variance[..., i] for i, c in enumerate("RGB")},
+                               variance_header or {})
+        var_name, var_sha = var.name, file_sha256(var)
+    return WrittenImage(exr.name, png.name, file_sha256(exr), file_sha256(png), codes,
+                        var_name, var_sha)
 
 
 def csv_text(rows: list[dict]) -> str:
-    """Rows (dicts with the same keys) as CSV text with a header line."""
+    """Rows (dicts, usually with the same keys) as CSV text with a header line."""
     buf = io.StringIO()
     if rows:
-        writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        # Columns: every key any row has, in the order first seen (rows without one, e.g. an
+        # image without a variance file among others with one, leave it empty).
+        fields = list(dict.fromkeys(k for row in rows for k in row))
+        writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
     return buf.getvalue()

@@ -3,6 +3,7 @@
 Layout (``results/<study>/``)::
 
     stimuli/<label>_<image id>.exr, .png   every distinct image once
+    stimuli/<label>_<image id>.variance.exr  its per-sample variance (``render.variance``)
     manifest.json, manifest.csv            every image (once) and every pair (by its images' ids)
     pairs.csv                              per pair: how and where its two images differ (FLIP too)
     exports/psychopy_conditions.csv        a PsychoPy conditions file (a row per pair member)
@@ -118,9 +119,12 @@ class StudyFolder:
         return out
 
     def still_valid(self, record: dict) -> bool:
-        """Whether every file of a record is there with the checksum it had."""
+        """Whether every file of a record (each image's PNG and EXR, and its variance image
+        where it has one) is there with the checksum it had."""
         for image in record.get("images", ()):
-            for kind in ("png", "exr"):
+            for kind in ("png", "exr", "variance_exr"):
+                if kind == "variance_exr" and not image.get(kind):
+                    continue
                 path = self.stimuli / image[kind]
                 if not path.is_file() or file_sha256(path) != image[f"{kind}_sha256"]:
                     return False

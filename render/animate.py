@@ -53,7 +53,8 @@ class AnimationScene:
 
     def _load(self, frame) -> None:
         s0 = _time.perf_counter()
-        scene_dict = self.renderer.scene_dict(frame, with_tear=True)
+        # No moments: an animation writes display frames only, no variance image.
+        scene_dict = self.renderer.scene_dict(frame, with_tear=True, moments=False)
         s1 = _time.perf_counter()
         self.scene = load_scene(scene_dict)
         self.params = None

@@ -24,6 +24,10 @@ the bit outside the tear's influence.
 
 Only for the JIT variants (``llvm_*``, ``cuda_*``): in a scalar variant the Python loop would
 run once per ray; :func:`resolve_integrator` falls back to ``path`` there.
+
+This module also holds ``rgbmoment`` (:func:`_moment_class`), which wraps any integrator and
+adds the first and second moments of each pixel's RGB samples, for the variance image
+(``render.variance``).
 """
 
 from __future__ import annotations
@@ -38,15 +42,31 @@ from fxgen.constants import WATER_IOR
 log = logging.getLogger(__name__)
 
 NAME = "tearpath"
-_registered: set[str] = set()  # variants it is registered in
+#: The integrator that adds per-pixel moments to another's image (:func:`_moment_class`).
+MOMENT_NAME = "rgbmoment"
+#: Its AOV channels, in the film after R, G, B, A: the first and the second moment of each
+#: linear RGB channel over a pixel's samples (with the box filter: their plain means).
+MOMENT_AOVS = ("m1.R", "m1.G", "m1.B", "m2.R", "m2.G", "m2.B")
+_registered: set[str] = set()  # variants they are registered in
 
 
 def register() -> None:
-    """Make ``{"type": "tearpath"}`` loadable (once per process, after the variant is set)."""
+    """Make ``{"type": "tearpath"}`` and ``{"type": "rgbmoment"}`` loadable (once per process,
+    after the variant is set)."""
     if mi.variant() in _registered:
         return
     mi.register_integrator(NAME, lambda props: _integrator_class()(props))
+    mi.register_integrator(MOMENT_NAME, lambda props: _moment_class()(props))
     _registered.add(mi.variant())
+
+
+def moments_supported() -> str | None:
+    """Why the active variant cannot give RGB moments (``rgbmoment``), or None."""
+    if not mi.is_rgb or mi.is_polarized:
+        return (f"the variance image needs an RGB variant (llvm_ad_rgb, cuda_ad_rgb, "
+                f"scalar_rgb), not {mi.variant()}: a spectral sample's RGB value includes the "
+                "wavelength weight, which the film applies and a nested integrator never sees")
+    return None
 
 
 def resolve_integrator(name: str) -> str:
@@ -190,3 +210,54 @@ def _integrator_class():
 
     _CLASSES[mi.variant()] = TearPathIntegrator
     return TearPathIntegrator
+
+
+_MOMENT_CLASSES: dict[str, type] = {}
+
+
+def _moment_class():
+    """``rgbmoment``: the image of the ``nested`` integrator, unchanged, plus AOVs with the first
+    and second moment of each RGB channel (:data:`MOMENT_AOVS`).
+
+    Why not Mitsuba's ``moment``. It nests ``tearpath`` too and leaves the image's bits alone,
+    but its moments are of CIE XYZ (``nested.X/Y/Z``, ``m2_nested.X/Y/Z`` in 3.9.1): the
+    variance of R, G or B needs E[R^2], which no combination of E[X^2], E[Y^2], E[Z^2] gives.
+
+    Why the first moments are carried although they equal R, G, B. With the three second
+    moments alone the film has 8 channels (R, G, B, A, its weight, 3 AOVs), and Mitsuba's
+    ImageBlock then scatters a sample's channels as one packet (drjit's
+    ``scatter_reduce_packet_dynamic`` takes that path for a power-of-two channel count), which
+    accumulates in another order: measured, 105 of the 256 pixels of a 16 x 16 test image moved
+    by one ulp.
+    With six AOVs (11 channels, like the 5 of the plain film, no power of two) every channel is
+    accumulated as without them, and the image is the same to the bit.
+
+    With the box filter each sample lands in its pixel with weight 1, so the film's AOVs are
+    the plain means over the pixel's samples: E[x] and E[x^2], exact per-sample moments.
+    Only RGB variants (:func:`moments_supported`). In a scalar variant this Python ``sample``
+    runs once per sample (Mitsuba warns): measured about 10x the time of ``path`` alone.
+    """
+    if mi.variant() in _MOMENT_CLASSES:
+        return _MOMENT_CLASSES[mi.variant()]
+
+    class RgbMomentIntegrator(mi.SamplingIntegrator):
+        def __init__(self, props):
+            super().__init__(props)
+            self.nested = props.get("nested")
+            if not isinstance(self.nested, mi.SamplingIntegrator):
+                raise TypeError("rgbmoment: 'nested' must be a sampling integrator")
+            why = moments_supported()
+            if why:
+                raise ValueError(f"rgbmoment: {why}")
+
+        def aov_names(self):
+            return list(MOMENT_AOVS) + [f"nested.{n}" for n in self.nested.aov_names()]
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            L, valid, aovs = self.nested.sample(scene, sampler, ray, medium, active)
+            rgb = mi.unpolarized_spectrum(L)
+            m1 = [rgb[0], rgb[1], rgb[2]]
+            return L, valid, m1 + [dr.square(c) for c in m1] + list(aovs)
+
+    _MOMENT_CLASSES[mi.variant()] = RgbMomentIntegrator
+    return RgbMomentIntegrator

@@ -11,6 +11,12 @@ with the tear's wetness in one image and zero wetness in the other), loaded with
 index) alone, so a path that never meets the tear (nor its wetness) computes the same numbers
 in both images, bit for bit. The difference mask says where that does not hold. The
 without-tear image does not depend on the tears, so one may serve several pairs.
+
+Variance. With ``render.variance`` the integrator is wrapped in ``rgbmoment``
+(:mod:`render.integrator`), which adds each pixel's first and second moments of its RGB samples
+to the film without changing a bit of the image; :attr:`Image.variance` is then the per-sample
+variance E[x^2] - E[x]^2 (not divided by spp). A path that never meets the tear gives the same
+samples in both images, so the variance is the same there too.
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ from render.masks import difference_mask, primary_aovs, tear_shapes_of
 from render.scene import build_shapes, load_scene, scene_dict, shape_specs
 from render.variants import use_variant
 
-__all__ = ["Image", "Pair", "Renderer", "render_image"]
+__all__ = ["Image", "Pair", "Renderer", "per_sample_variance", "render_estimate",
+           "render_image"]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +55,9 @@ class Image:
         Fraction of each pixel where a tear is seen directly (with-tear images).
     seconds : float
         Time spent in ``mi.render``.
+    variance : (h, w, 3) float32 or None
+        With ``render.variance``: the per-sample variance of each pixel's linear R, G, B
+        radiance samples (see :func:`per_sample_variance`); None otherwise.
     """
 
     pixels: np.ndarray
@@ -55,6 +65,7 @@ class Image:
     normal: np.ndarray
     tear_mask: np.ndarray | None
     seconds: float
+    variance: np.ndarray | None = None
 
     @property
     def nonfinite(self) -> int:
@@ -79,12 +90,43 @@ class Pair:
 def render_image(scene, settings) -> tuple[np.ndarray, float]:
     """``mi.render`` with the settings' spp and seed (always explicit: spp sticks otherwise);
     the raw (h, w, 4) float32 image and the seconds it took."""
+    pixels, _, seconds = render_estimate(scene, settings)
+    return pixels, seconds
+
+
+def render_estimate(scene, settings) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """Like :func:`render_image`: (raw (h, w, 4) float32 RGBA, the per-sample variance
+    (h, w, 3) float32 where the scene's integrator is ``rgbmoment``, else None, seconds)."""
     import mitsuba as mi
+
+    from render.integrator import MOMENT_AOVS
 
     start = _time.perf_counter()
     img = mi.render(scene, spp=settings.spp, seed=settings.seed)
     arr = np.array(img, dtype=np.float32)
-    return arr, _time.perf_counter() - start
+    seconds = _time.perf_counter() - start
+    if arr.shape[-1] == 4:
+        return arr, None, seconds
+    if arr.shape[-1] != 4 + len(MOMENT_AOVS):
+        raise RuntimeError(f"expected RGBA or RGBA + {', '.join(MOMENT_AOVS)}, got "
+                           f"{arr.shape[-1]} channels")
+    n = len(MOMENT_AOVS) // 2
+    m1, m2 = arr[..., 4:4 + n], arr[..., 4 + n:]
+    return np.ascontiguousarray(arr[..., :4]), per_sample_variance(m1, m2), seconds
+
+
+def per_sample_variance(m1: np.ndarray, m2: np.ndarray) -> np.ndarray:
+    """E[x^2] - E[x]^2 from the first and second moments ``m1``, ``m2`` (float32, any shape),
+    in float64, as float32.
+
+    Never negative (cancellation in float can take it slightly below 0: clamped to 0) and
+    never NaN: where a moment is NaN (a NaN sample, written as 0 in the image) it is 0, where
+    the second moment overflowed it is the largest float32. Its rounding error is about
+    1e-7 times ``m2`` (float32 moments): a variance far below that of a bright pixel is noise.
+    """
+    var = np.asarray(m2, np.float64) - np.square(np.asarray(m1, np.float64))
+    var = np.nan_to_num(var, nan=0.0, posinf=np.finfo(np.float32).max, neginf=0.0)
+    return np.clip(var, 0.0, np.finfo(np.float32).max).astype(np.float32)
 
 
 class Renderer:
@@ -103,6 +145,20 @@ class Renderer:
                 f"{self.settings.rfilter!r}): other filters splat across pixels in an order that "
                 "varies with threads")
         self.choice = use_variant(variant or self.settings.variant)
+        if self.settings.variance:
+            from render.integrator import moments_supported
+
+            why = moments_supported()
+            if why:
+                raise InputError(f"{stim.source}: key 'render.variance': {why}")
+
+    @property
+    def integrator(self) -> str:
+        """The integrator that renders in the chosen variant (``tearpath`` is ``path`` in a
+        scalar variant)."""
+        from render.integrator import resolve_integrator
+
+        return resolve_integrator(self.settings.integrator)
 
     def shape_specs(self, frame, *, with_tear: bool):
         """The meshes of one image: the tears and their wetness only ``with_tear``.
@@ -128,25 +184,29 @@ class Renderer:
 
         return hair_specs(frame.face)
 
-    def scene_dict(self, frame, *, with_tear: bool = True) -> dict:
+    def scene_dict(self, frame, *, with_tear: bool = True, moments: bool | None = None) -> dict:
         """The Mitsuba scene dict of one image (meshes built through the mesh adapter, hair
-        curves through :mod:`render.hair`)."""
+        curves through :mod:`render.hair`); ``moments`` (default: ``render.variance``) wraps
+        the integrator for the variance image."""
         from render.hair import build_hair_shapes
 
         shapes = build_shapes(self.shape_specs(frame, with_tear=with_tear))
         shapes.update(build_hair_shapes(self.hair_specs(frame)))
-        return scene_dict(self.stim.camera, self.stim.lights, self.settings, shapes)
+        moments = self.settings.variance if moments is None else bool(moments)
+        return scene_dict(self.stim.camera, self.stim.lights, self.settings, shapes,
+                          moments=moments)
 
     def render(self, frame, *, with_tear: bool) -> Image:
-        """One image of ``frame``: with its tears (and their mask) or without."""
+        """One image of ``frame``: with its tears (and their mask) or without (and with its
+        variance where ``render.variance`` is on)."""
         scene = load_scene(self.scene_dict(frame, with_tear=with_tear))
-        pixels, seconds = render_image(scene, self.settings)
+        pixels, variance, seconds = render_estimate(scene, self.settings)
         if with_tear:
             aovs = primary_aovs(scene, tear_shapes_of(scene), subpixels=MASK_SUBPIXELS)
         else:
             aovs = primary_aovs(scene, [], subpixels=1)
         return Image(pixels, aovs.depth, aovs.normal, aovs.tear_mask if with_tear else None,
-                     seconds)
+                     seconds, variance)
 
     def pair(self, frame, without_tear: Image | None = None) -> Pair:
         """The pair at ``frame``: the with-tear image, the without-tear one (rendered unless

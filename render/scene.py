@@ -9,6 +9,7 @@ set.
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import numpy as np
 
 from fxgen.spec.scene import CameraPreset, LightRig, RenderSettings
@@ -51,6 +52,15 @@ def integrator_dict(settings: RenderSettings) -> dict:
 
     return {"type": resolve_integrator(settings.integrator), "max_depth": int(settings.max_depth),
             "hide_emitters": True}
+
+
+def moment_dict(nested: dict) -> dict:
+    """``nested`` (an integrator dict) wrapped in ``rgbmoment``
+    (:func:`render.integrator._moment_class`): the same image, plus the per-pixel first and
+    second moments of its RGB samples as AOVs (:data:`render.integrator.MOMENT_AOVS`)."""
+    from render.integrator import MOMENT_NAME
+
+    return {"type": MOMENT_NAME, "nested": nested}
 
 
 def light_dicts(rig: LightRig) -> dict[str, dict]:
@@ -170,7 +180,9 @@ def shape_specs(face, *, tears=(), wetness=None, skin_model: str = "principled",
     if wet:
         w = np.zeros(len(skin.vertices), np.float32) if wetness is None else wetness
         attributes["vertex_wetness"] = np.clip(np.asarray(w, np.float32), 0.0, 1.0)
-        from render.submersion import submerged_weight  # skin in a water shell meets water
+        from render.submersion import (
+            submerged_weight,  # skin in a water shell meets water
+        )
 
         attributes[materials.SUBMERGED_ATTRIBUTE] = submerged_weight(skin.vertices, tears)
         if albedo_attr is not None and skin_model == "principled":
@@ -225,11 +237,18 @@ def build_shapes(specs) -> dict:
     }
 
 
-def scene_dict(camera: CameraPreset, rig: LightRig, settings: RenderSettings, shapes: dict) -> dict:
-    """The whole scene dict: integrator, sensor, emitters and the given shapes."""
+def scene_dict(camera: CameraPreset, rig: LightRig, settings: RenderSettings, shapes: dict,
+               *, moments: bool = False) -> dict:
+    """The whole scene dict: integrator, sensor, emitters and the given shapes.
+
+    ``moments`` wraps the integrator in :func:`moment_dict` (for the variance image); the
+    default leaves it as the settings name it, as exported scenes need (the ``mitsuba``
+    command line knows no fxgen integrator).
+    """
+    integrator = integrator_dict(settings)
     scene = {
         "type": "scene",
-        "integrator": integrator_dict(settings),
+        "integrator": moment_dict(integrator) if moments else integrator,
         "sensor": sensor_dict(camera, settings),
     }
     scene.update(light_dicts(rig))

@@ -10,7 +10,7 @@ from cli.main import build_parser, main
 from fxgen import __version__
 
 SUBCOMMANDS = ["info", "face", "preview", "mesh", "render", "animate", "export-scene", "study",
-               "bench"]
+               "bench", "diff"]
 
 
 def test01_every_subcommand_has_help_and_version(capsys):

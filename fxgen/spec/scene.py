@@ -12,10 +12,26 @@ from __future__ import annotations
 import os
 from typing import Annotated, Literal
 
-from pydantic import Field, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    Field,
+    StrictBool,
+    ValidationInfo,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from fxgen.errors import InputError
-from fxgen.spec._base import Color, Integer, Model, Number, Seed, Vec3, load_model, preset_path
+from fxgen.spec._base import (
+    Color,
+    Integer,
+    Model,
+    Number,
+    Seed,
+    Vec3,
+    load_model,
+    preset_path,
+)
 
 __all__ = [
     "AreaLight",
@@ -42,6 +58,8 @@ MAX_SPP = 2**32 - 1
 #: the masks, depth and normals, the files' buffers): 330 measured between 1024 x 1024 and
 #: 2048 x 2048 on the procedural head, rounded up.
 BYTES_PER_PIXEL = 400
+#: And this many more with `variance` on (six moment channels, measured at 1024² to 2048²: ~72).
+VARIANCE_BYTES_PER_PIXEL = 96
 #: The share of the machine's memory one render may take (the rest is the head's meshes, the
 #: scene, the operating system).
 MEMORY_SHARE = 0.8
@@ -125,6 +143,29 @@ class RenderSettings(Model):
     #: Linear RGB behind the subject in the display PNG (the EXR keeps alpha instead).
     background: Color = (0.18, 0.18, 0.18)
     png_bits: Literal[8, 16] = 8
+    #: Also write each image's per-sample variance, ``<image>.variance.exr`` (for statistical
+    #: regression tests: :mod:`render.integrator`'s ``rgbmoment``). Needs the box filter.
+    variance: StrictBool = False
+
+    @field_validator("variance")
+    @classmethod
+    def _variance_filter(cls, v: bool, info: ValidationInfo) -> bool:
+        rfilter = info.data.get("rfilter")
+        if v and rfilter is not None and rfilter != "box":
+            raise ValueError(
+                f"variance = true needs rfilter = 'box' (got {rfilter!r}): with the box filter "
+                "a pixel's variance is that of its own samples; a wider filter mixes weighted "
+                "samples of neighbouring pixels, whose spread is no per-sample variance")
+        return v
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        # ``variance`` is left out while it is off, so that adding the setting changed no
+        # stimulus or image id (ids hash the dumped settings; results folders stay resumable).
+        data = handler(self)
+        if not self.variance:
+            data.pop("variance", None)
+        return data
 
     @field_validator("resolution")
     @classmethod
@@ -159,12 +200,13 @@ def _machine_memory() -> int | None:
 def check_film_memory(settings: RenderSettings, where: str = "", *, memory: int | None = None) -> None:
     """:class:`InputError` (key ``render.resolution``) for a film the machine cannot hold.
 
-    Rendering needs about :data:`BYTES_PER_PIXEL` bytes a pixel at its peak; a film that needs
+    Rendering needs about :data:`BYTES_PER_PIXEL` bytes a pixel at its peak (and
+    :data:`VARIANCE_BYTES_PER_PIXEL` more with ``variance``: six moment channels); a film that needs
     more than :data:`MEMORY_SHARE` of the machine's memory (``memory`` bytes; default: this
     machine's) is refused before anything is allocated.
     """
     memory = _machine_memory() if memory is None else memory
-    need = settings.pixels * BYTES_PER_PIXEL
+    need = settings.pixels * (BYTES_PER_PIXEL + (VARIANCE_BYTES_PER_PIXEL if settings.variance else 0))
     if memory is not None and need > MEMORY_SHARE * memory:
         w, h = settings.resolution
         prefix = f"{where}: " if where else ""
