@@ -52,6 +52,10 @@ EXIT_WARN = 1
 EXIT_FAIL = 2
 EXIT_SIZE = 3
 EXIT_FILE = 4
+#: The statistical tests' default block (K x K pixels): a single pixel's mean at stimulus sample
+#: counts is too noisy (16 spp on the eye close-up: a 25 % darkening of the whole image is about
+#: one standard error per pixel, far below the Sidak-corrected threshold), a 4 x 4 block's is not.
+DEFAULT_BLOCK = 4
 _STATUS_CODE = {"pass": EXIT_PASS, "warn": EXIT_WARN, "fail": EXIT_FAIL}
 _VERDICT = {EXIT_PASS: "PASS", EXIT_WARN: "WARNING"}  # anything else: FAILURE, as idiff prints
 _POLICY_CODE = {"fail": EXIT_FAIL, "warn": EXIT_WARN, "ignore": EXIT_PASS}
@@ -252,8 +256,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="family-wise significance before the Sidak correction (default 0.01)")
     g.add_argument("--min-pass", type=_percent, default=None, metavar="PERCENT",
                    help="pass when at least this percentage of tests pass (default 99.75)")
-    g.add_argument("--block", type=_positive_int, default=1, metavar="K",
-                   help="test blocks of KxK pixels instead of single pixels (default 1)")
+    g.add_argument("--block", type=_positive_int, default=None, metavar="K",
+                   help=f"test blocks of KxK pixels (default {DEFAULT_BLOCK}: at stimulus sample "
+                        "counts a single pixel's mean is too noisy for any test to see even a "
+                        "global 25 %% shift; 1 is Mitsuba's per-pixel test)")
     g.add_argument("--spp", type=_positive, default=None,
                    help="the test's samples per pixel (default: from its headers)")
     g.add_argument("--ref-spp", type=_positive, default=None,
@@ -351,7 +357,7 @@ def _options(args) -> _Options:
         raise InputError(f"{option}: {err}") from None
     if args.no_perceptual and (args.flip_fail is not None or args.flip_warn is not None):
         raise InputError("--flip-fail / --flip-warn need FLIP: drop --no-perceptual")
-    if (args.significance is not None or args.min_pass is not None or args.block != 1
+    if (args.significance is not None or args.min_pass is not None or args.block is not None
             or args.ref_spp is not None) and not args.stat:
         raise InputError("--significance, --min-pass, --block and --ref-spp set the statistical "
                          "test: add --stat z or --stat welch")
@@ -368,7 +374,7 @@ def _options(args) -> _Options:
                 "significance": SIGNIFICANCE if args.significance is None else args.significance,
                 "min_pass_fraction": (MIN_PASS_FRACTION if args.min_pass is None
                                       else args.min_pass / 100.0),
-                "block": args.block}
+                "block": DEFAULT_BLOCK if args.block is None else args.block}
     compare = {"thresholds": thresholds, "viewing": viewing, "channels": args.channels,
                "display": args.display, "flip_mode": args.flip_mode,
                "perceptual": not args.no_perceptual, "mask_mode": args.mask_mode,

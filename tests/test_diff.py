@@ -252,9 +252,18 @@ def test08_statistical_test_with_variance_images(tmp_path, capsys):
     _exr(tmp_path / "ref.variance.exr", sigma**2, {"spp": "4096"})
     good = _exr(tmp_path / "good.exr", test, {"spp": str(spp)})
     bad = _exr(tmp_path / "bad.exr", test + 5 * sigma / math.sqrt(spp), {"spp": str(spp)})
-    assert main(["diff", ref, good, "--stat", "z"]) == 0  # --fail/--warn default to inf
+    assert main(["diff", ref, good, "--stat", "z", "--block", "1"]) == 0  # --fail/--warn: inf
     out = capsys.readouterr().out
     assert "z-test:" in out and "alpha 3.93e-05 after Sidak over 256" in out
+    assert main(["diff", ref, good, "--stat", "z"]) == 0
+    assert "4x4-pixel blocks" in capsys.readouterr().out
+    # a shift of the whole image by 1.5 standard errors: no single pixel shows it (Sidak's
+    # threshold is ~4 standard errors), 4 x 4 blocks (the default) do (6 standard errors)
+    shifted = _exr(tmp_path / "shifted.exr", mu + 1.5 * sigma / math.sqrt(spp), {"spp": str(spp)})
+    assert main(["diff", ref, shifted, "--stat", "z", "--block", "1"]) == 0
+    capsys.readouterr()
+    assert main(["diff", ref, shifted, "--stat", "z"]) == 2
+    capsys.readouterr()
     assert main(["diff", ref, bad, "--stat", "z", "--json"]) == 2
     s = json.loads(capsys.readouterr().out)["stat"]
     assert s["status"] == "fail" and s["failed_fraction"] > 0.5 and s["method"] == "z-test"
