@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import re
 import sys
 import time
@@ -445,8 +446,12 @@ def cmd_study(args) -> int:
     console().print(
         f"study {info['study']}: {info['images']} images in {info['pairs']} pairs in {info['out']} "
         f"({info['rendered']} of {info['stimuli']} stimuli rendered, {info['reused']} reused, "
-        f"{info['seconds']:.1f} s); open {Path(info['out']) / 'index.html'}"
+        f"{info['seconds']:.1f} s)"
     )
+    out = Path(info["out"])
+    console().print(f"gallery: {out / 'index.html'}")
+    console().print(f"experiment files (PsychoPy, jsPsych): {out / 'exports'}{os.sep}")
+    console().print(f"manifests: {out / 'manifest.json'}, {out / 'pairs.csv'}")
     return 0
 
 
@@ -558,7 +563,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("study", cmd_study, "render a study (a grid of faces, expressions, tears, times) as pairs, "
             "with manifests, PsychoPy and jsPsych files and a gallery")
-    p.add_argument("spec", type=Path, help="study spec (TOML, see scenes/studies/)")
+    p.add_argument("spec", help="study spec: a TOML file, or the name of one in scenes/studies/ (demo, tears_closeup)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default results/<study name>)")
     p.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel, for every stimulus")
     p.add_argument("--resolution", type=_resolution, default=None, help="N or WxH pixels, for every stimulus")

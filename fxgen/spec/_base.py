@@ -61,7 +61,7 @@ def preset_names(kind: str, folder: Path | None = None) -> list[str]:
 
 #: How messages name a preset of each kind (its folder under scenes/).
 _KIND_NAMES = {"cameras": "camera", "lights": "light rig", "render": "render settings",
-               "expressions": "expression", "tears": "tear"}
+               "expressions": "expression", "tears": "tear", "studies": "study"}
 
 
 def preset_path(kind: str, name_or_path) -> Path:

@@ -16,7 +16,7 @@ from typing import Any
 
 from pydantic import Field, field_validator
 
-from fxgen.spec._base import Model, merge, read_toml, stable_hash, validate
+from fxgen.spec._base import Model, merge, preset_path, read_toml, stable_hash, validate
 from fxgen.spec.stimulus import ResolvedStimulus, StimulusSpec, resolve
 
 __all__ = ["Factors", "StudySpec", "StudyStimulus", "expand", "load_study", "resolve_study"]
@@ -77,8 +77,9 @@ class StudySpec(Model):
 
 
 def load_study(path) -> tuple[StudySpec, Path]:
-    """Read and validate a study spec; errors name the file and key."""
-    path = Path(path)
+    """Read and validate a study spec, given by path or by the name of a preset in
+    ``scenes/studies/`` (``demo``); errors name the file and key."""
+    path = preset_path("studies", path)
     return validate(StudySpec, read_toml(path), str(path)), path.parent
 
 
