@@ -337,7 +337,8 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
     with stop_on_ctrl_c(message), _abandon_on_failure(folder):
         for item in stimuli:
             stim, levels = item.stimulus, item.levels
-            labels = {k: levels[k] for k in ("face_label", "expressions", "tears")}
+            labels = {**{k: levels[k] for k in ("face_label", "expressions", "tears")},
+                      **levels.get("factors", {}), **levels.get("tear_factors", {})}
             record = done.get(stim.id)
             if record is not None and folder.still_valid(record):
                 log.info("stimulus %s: files match the record, not rendered again", stim.id)

@@ -214,12 +214,14 @@ class ResolvedStimulus:
     def image_levels(self, time: float, with_tear: bool) -> dict:
         """The factor levels that reach one image: the expressions (for a without-tear image,
         only those moving the face then, or ``neutral``) and the tears (none without)."""
+        factors = dict(self.labels.get("factors", {}))  # a study's [[vary]] factors
         if with_tear:
             return {"expressions": self.labels.get("expressions", "+".join(
                 e.label for e in self.expressions) or "neutral"),
-                "tears": self.labels.get("tears", "+".join(t.label for t in self.tears))}
+                "tears": self.labels.get("tears", "+".join(t.label for t in self.tears)),
+                **factors, **self.labels.get("tear_factors", {})}
         moving = [e["name"] for e in self._active_expressions(time)]
-        return {"expressions": "+".join(moving) or "neutral", "tears": ""}
+        return {"expressions": "+".join(moving) or "neutral", "tears": "", **factors}
 
     def image_label(self, time: float, with_tear: bool) -> str:
         """A readable file-name stem for one image (without its id): the stimulus's name (in a
@@ -230,6 +232,7 @@ class ResolvedStimulus:
             parts = [self.labels["face"], levels["expressions"]]
             if with_tear:
                 parts.append(levels["tears"])
+            parts += [f"{k}-{v}" for k, v in levels.items() if k not in ("expressions", "tears")]
         else:
             parts = [self.name]
         if with_tear or levels["expressions"] != "neutral":

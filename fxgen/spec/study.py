@@ -2,8 +2,17 @@
 
 A study spec holds what every stimulus shares (``[base]``: camera, lights, render, skin model,
 seed, any stimulus key) and the factors crossed to make the set (``[factors]``: faces,
-expression lists, tear lists, times). Every combination of face, expressions and tears is one
-stimulus, shown at every time as a with-tear / without-tear pair.
+expression lists, tear lists, times; and ``[[vary]]``: any other stimulus key, each a named
+factor whose levels are crossed with the rest, or zipped with the factors of the same
+``group``). Every combination is one stimulus, shown at every time as a with-tear /
+without-tear pair.
+
+A ``[[vary]]`` key is a dotted path into the stimulus spec: ``camera``, ``lights``,
+``render.spp``, ``face.skin_tone``, ``face.redness.eyes``, ``skin_model``; ``tear.<key>``
+(``tear.width_mm``, ``tear.timing.c``, ``tear.full_height_mm``) sets that key of every tear of
+the stimulus whose kind has it (a preset named in the tear list is read and the key set on
+it), and ``expression.intensity`` the intensity of every expression. A level's label (for
+tables and file names) is given in ``labels`` or made from the value.
 """
 
 from __future__ import annotations
@@ -16,10 +25,13 @@ from typing import Any
 
 from pydantic import Field, field_validator
 
+from fxgen.errors import InputError
 from fxgen.spec._base import Model, merge, preset_path, read_toml, stable_hash, validate
 from fxgen.spec.stimulus import ResolvedStimulus, StimulusSpec, resolve
+from fxgen.spec.tear import DripTear, PoolTear, ShedTear
 
-__all__ = ["Factors", "StudySpec", "StudyStimulus", "expand", "load_study", "resolve_study"]
+__all__ = ["Factors", "StudySpec", "StudyStimulus", "Vary", "expand", "load_study",
+           "resolve_study"]
 
 #: Stimulus keys that are factors of a study, never part of its base.
 FACTOR_KEYS = ("face", "expressions", "tears", "times")
@@ -53,12 +65,159 @@ class Factors(Model):
         return v
 
 
+#: The label of a ``[[vary]]`` factor in a stimulus it does not apply to (a tear key that none of
+#: its tears has): the stimulus is made once, not once per level.
+NOT_APPLICABLE = "n/a"
+#: The tear models a ``tear.<key>`` factor can set a key of.
+_TEAR_MODELS = {"drip": DripTear, "shed": ShedTear, "pool": PoolTear}
+
+
+class Vary(Model):
+    """A factor over any stimulus key (module text).
+
+    Attributes
+    ----------
+    name : str
+        The factor's name: a column of the manifests and exports, and part of file names.
+    key : str
+        A dotted path into the stimulus spec (``camera``, ``render.spp``, ``face.skin_tone``),
+        or ``tear.<key>`` / ``expression.intensity`` for every tear / expression.
+    levels : list
+        The values; at least one.
+    labels : list of str, optional
+        A readable name per level (default: made from the value).
+    group : str, optional
+        Factors of one group are zipped (level i with level i; they must have as many levels);
+        groups and ungrouped factors are crossed.
+    """
+
+    name: str
+    key: str
+    levels: tuple[Any, ...]
+    labels: tuple[str, ...] | None = None
+    group: str | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _safe(cls, v: str) -> str:
+        if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", v):
+            raise ValueError("use letters, digits and '_', starting with a letter (it names a "
+                             "column)")
+        if v in _RESERVED_COLUMNS:
+            raise ValueError(f"{v!r} is a column fxgen writes already; choose another name")
+        return v
+
+    @field_validator("key")
+    @classmethod
+    def _known(cls, v: str) -> str:
+        parts = v.split(".")
+        if not all(parts):
+            raise ValueError(f"{v!r}: expected a dotted key such as 'camera' or 'render.spp'")
+        head = parts[0]
+        if head == "tear":
+            if len(parts) < 2 or parts[1] in ("kind", "side", "name"):
+                raise ValueError(f"{v!r}: expected tear.<key> of a tear's shape or timing "
+                                 "(tear.width_mm, tear.timing.c), not its kind, side or name")
+            if not any(parts[1] in m.model_fields for m in _TEAR_MODELS.values()):
+                raise ValueError(f"{v!r}: no tear kind has a key {parts[1]!r}")
+            return v
+        if head == "expression":
+            if parts[1:] != ["intensity"]:
+                raise ValueError(f"{v!r}: the only expression key is expression.intensity")
+            return v
+        if head in ("expressions", "tears", "times") or v == "face":
+            raise ValueError(f"{v!r} is a factor of [factors] already")
+        if head not in StimulusSpec.model_fields:
+            valid = ", ".join(sorted(set(StimulusSpec.model_fields) - {"expressions", "tears",
+                                                                         "times", "description"}))
+            raise ValueError(f"unknown stimulus key {head!r}; valid: {valid}, or tear.<key>, "
+                             "expression.intensity")
+        return v
+
+    @field_validator("levels")
+    @classmethod
+    def _some(cls, v):
+        if not v:
+            raise ValueError("give at least one level")
+        return v
+
+    @field_validator("labels")
+    @classmethod
+    def _labels(cls, v, info):
+        levels = info.data.get("levels")
+        if v is not None and levels is not None and len(v) != len(levels):
+            raise ValueError(f"{len(v)} labels for {len(levels)} levels")
+        if v is not None and len(set(v)) != len(v):
+            raise ValueError("the labels must differ")
+        return v
+
+    @property
+    def level_labels(self) -> tuple[str, ...]:
+        if self.labels is not None:
+            return self.labels
+        out = tuple(_value_label(x) for x in self.levels)
+        if len(set(out)) != len(out):  # tables that differ beyond their preset name
+            out = tuple(f"{lab}-{stable_hash(x)[:6]}" for lab, x in zip(out, self.levels))
+        return out
+
+    @property
+    def reaches_without_tear(self) -> bool:
+        """Whether the factor changes the without-tear image (a tear key does not)."""
+        return not self.key.startswith("tear.")
+
+
+#: Columns fxgen writes in manifests (a ``[[vary]]`` name may not take one).
+_RESERVED_COLUMNS = frozenset({
+    "face", "face_label", "expressions", "tears", "time", "tear", "image_id", "pair_id",
+    "stimulus_id", "expression_level", "tear_level", "png", "exr", "label", "list"})
+
+
+def _value_label(x) -> str:
+    if isinstance(x, bool):
+        return str(x).lower()
+    if isinstance(x, (int, float)):
+        return f"{x:g}"
+    if isinstance(x, str):
+        return Path(x).stem if x.endswith(".toml") else x
+    if isinstance(x, dict) and isinstance(x.get("preset"), str):
+        extra = {k: v for k, v in x.items() if k != "preset"}
+        return Path(x["preset"]).stem + ("" if not extra else "-" + stable_hash(extra)[:6])
+    if isinstance(x, (list, tuple)) and all(isinstance(e, (int, float)) for e in x):
+        return "x".join(f"{e:g}" for e in x)
+    return stable_hash(x)[:8]
+
+
 class StudySpec(Model):
     name: str
     description: str = ""
     #: Stimulus-spec keys every stimulus shares (camera, lights, render, skin_model, seed...).
     base: dict[str, Any] = Field(default_factory=dict)
     factors: Factors
+    #: Factors over any other stimulus key (module text).
+    vary: tuple[Vary, ...] = ()
+
+    @field_validator("vary")
+    @classmethod
+    def _vary(cls, v: tuple[Vary, ...]) -> tuple[Vary, ...]:
+        names = [f.name for f in v]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"two factors are named {dup[0]!r}")
+        keys = [f.key for f in v]
+        dup = sorted({k for k in keys if keys.count(k) > 1})
+        if dup:
+            raise ValueError(f"two factors set the key {dup[0]!r}")
+        groups: dict[str, list[Vary]] = {}
+        for f in v:
+            if f.group is not None:
+                groups.setdefault(f.group, []).append(f)
+        for g, fs in groups.items():
+            n = {len(f.levels) for f in fs}
+            if len(n) > 1:
+                detail = ", ".join(f"{f.name} has {len(f.levels)}" for f in fs)
+                raise ValueError(f"group {g!r} zips factors with unequal numbers of levels "
+                                 f"({detail}); zipped factors need as many levels each")
+        return v
 
     @field_validator("name")
     @classmethod
@@ -120,19 +279,108 @@ def _tear_label(tear) -> str:
     return str(tear.get("name") or f"{tear.get('kind', 'tear')}_{tear.get('side', 'left')}")
 
 
-def expand(study: StudySpec) -> list[tuple[dict, dict]]:
-    """The stimuli of a study: (factor levels, stimulus-spec table) for every combination."""
+def _vary_cells(vary: tuple[Vary, ...]) -> list[list[tuple[Vary, int]]]:
+    """Every combination of the ``[[vary]]`` factors' levels: a list of (factor, level index)
+    per cell; factors of one group zipped, the groups and the ungrouped crossed."""
+    blocks: list[list[list[tuple[Vary, int]]]] = []
+    grouped: dict[str, list[Vary]] = {}
+    for f in vary:
+        if f.group is None:
+            blocks.append([[(f, i)] for i in range(len(f.levels))])
+        else:
+            grouped.setdefault(f.group, []).append(f)
+    for fs in grouped.values():
+        blocks.append([[(f, i) for f in fs] for i in range(len(fs[0].levels))])
+    return [sum(combo, []) for combo in itertools.product(*blocks)]
+
+
+def _set(table: dict, path: list[str], value) -> dict:
+    """A copy of ``table`` with the nested key ``path`` set to ``value``."""
+    out = dict(table)
+    if len(path) == 1:
+        out[path[0]] = value
+    else:
+        inner = out.get(path[0])
+        out[path[0]] = _set(inner if isinstance(inner, dict) else {}, path[1:], value)
+    return out
+
+
+def _tear_table(entry, base_dir: Path | None) -> dict:
+    """A tear entry as a table (a preset or file read; its name kept as the tear's name)."""
+    if isinstance(entry, dict):
+        return dict(entry)
+    text = str(entry)
+    path = Path(text)
+    if base_dir is not None and (path.suffix == ".toml" or "/" in text) and not path.is_absolute():
+        path = base_dir / path
+    table = read_toml(preset_path("tears", path if path.suffix == ".toml" or "/" in text else text))
+    table.setdefault("name", Path(text).stem)
+    return table
+
+
+def _apply(spec: dict, factor: Vary, value, *, base_dir: Path | None) -> tuple[dict, bool]:
+    """``spec`` with the factor's key set to ``value``, and whether the key applied (a tear key
+    applies only to tears whose kind has it; an intensity only to a face with expressions)."""
+    parts = factor.key.split(".")
+    if parts[0] == "tear":
+        tears, hit = [], False
+        for entry in spec.get("tears", []):
+            table = _tear_table(entry, base_dir)
+            model = _TEAR_MODELS.get(table.get("kind"))
+            if model is not None and parts[1] in model.model_fields:
+                table, hit = _set(table, parts[1:], value), True
+            tears.append(table)
+        return ({**spec, "tears": tears} if hit else spec), hit
+    if parts[0] == "expression":
+        exprs = [{"preset": e, "intensity": value} if isinstance(e, str) else {**e, "intensity": value}
+                 for e in spec.get("expressions", [])]
+        return ({**spec, "expressions": exprs} if exprs else spec), bool(exprs)
+    return _set(spec, parts, value), True
+
+
+def expand(study: StudySpec, base_dir: Path | None = None,
+           where: str = "study") -> list[tuple[dict, dict]]:
+    """The stimuli of a study: (factor levels, stimulus-spec table) for every combination.
+
+    The levels hold ``face`` (its index), ``face_label``, ``expressions``, ``tears``,
+    ``expression_level``, ``tear_level`` and, for ``[[vary]]`` factors, ``factors`` (name ->
+    label, the factors that reach the without-tear image too) and ``tear_factors`` (those that
+    reach only the with-tear image) and ``vary_levels`` (name -> level index).
+    """
     f = study.factors
     out = []
-    for (fi, face), (ei, expr), (ti, tears) in itertools.product(
-            enumerate(f.faces), enumerate(f.expressions), enumerate(f.tears)):
-        levels = {"face": fi, "face_label": _face_label(face),
+    cells = _vary_cells(study.vary)
+    applied: set[str] = set()
+    for (fi, face), (ei, expr), (ti, tears), cell in itertools.product(
+            enumerate(f.faces), enumerate(f.expressions), enumerate(f.tears), cells):
+        spec = {**study.base, "face": dict(face), "expressions": list(expr), "tears": list(tears),
+                "times": list(f.times)}
+        factors, tear_factors, vary_levels = {}, {}, {}
+        duplicate = False
+        for factor, i in cell:
+            spec, hit = _apply(spec, factor, factor.levels[i], base_dir=base_dir)
+            label = factor.level_labels[i]
+            if hit:
+                applied.add(factor.name)
+            else:  # not this stimulus's (a drip has no width): one stimulus, labelled n/a
+                duplicate, label = duplicate or i > 0, NOT_APPLICABLE
+            (factors if factor.reaches_without_tear else tear_factors)[factor.name] = label
+            vary_levels[factor.name] = i if hit else None
+        if duplicate:
+            continue
+        levels = {"face": fi, "face_label": _face_label(spec["face"]),
                   "expressions": "+".join(map(_expression_label, expr)) or "neutral",
                   "tears": "+".join(_tear_label(t) for t in tears),
                   "expression_level": ei, "tear_level": ti}
-        spec = {**study.base, "face": dict(face), "expressions": list(expr), "tears": list(tears),
-                "times": list(f.times)}
+        if cell:
+            levels.update(factors=factors, tear_factors=tear_factors, vary_levels=vary_levels)
         out.append((levels, spec))
+    for factor in study.vary:
+        if factor.name not in applied:
+            what = ("no tear of the study has " + repr(factor.key.split(".")[1])
+                    if factor.key.startswith("tear.") else "no stimulus of the study has an "
+                    "expression")
+            raise InputError(f"{where}: factor {factor.name!r} (key {factor.key!r}): {what}")
     return out
 
 
@@ -155,13 +403,16 @@ def resolve_study(path, *, overrides: dict | None = None,
     """
     study, base_dir = load_study(path)
     out = []
-    for k, (levels, data) in enumerate(expand(study)):
+    for k, (levels, data) in enumerate(expand(study, base_dir, where=str(path))):
+        extra = {**levels.get("factors", {}), **levels.get("tear_factors", {})}
         where = (f"{path}: stimulus {k} ({levels['face_label']}; {levels['expressions']}; "
-                 f"{levels['tears']})")
+                 f"{levels['tears']}" + "".join(f"; {n} {v}" for n, v in extra.items()) + ")")
         spec = validate(StimulusSpec, merge(data, overrides), where)
         labels = {"face": levels["face_label"], "expressions": levels["expressions"],
-                  "tears": levels["tears"]}
-        name = f"{levels['face_label']}_{levels['expressions']}_{levels['tears']}"
+                  "tears": levels["tears"], "factors": dict(levels.get("factors", {})),
+                  "tear_factors": dict(levels.get("tear_factors", {}))}
+        name = "_".join([levels["face_label"], levels["expressions"], levels["tears"],
+                         *(f"{n}-{v}" for n, v in extra.items())])
         stim = resolve(spec, base_dir=base_dir, source=where, name=name,
                        face_fingerprint=face_fingerprint, labels=labels)
         out.append(StudyStimulus(k, levels, stim))
