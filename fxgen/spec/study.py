@@ -21,17 +21,18 @@ import itertools
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator
 
 from fxgen.errors import InputError
-from fxgen.spec._base import Model, merge, preset_path, read_toml, stable_hash, validate
+from fxgen.spec._base import (Integer, Model, Seed, merge, preset_path, read_toml, stable_hash,
+                              validate)
 from fxgen.spec.stimulus import ResolvedStimulus, StimulusSpec, resolve
 from fxgen.spec.tear import DripTear, PoolTear, ShedTear
 
-__all__ = ["Factors", "StudySpec", "StudyStimulus", "Vary", "expand", "load_study",
-           "resolve_study"]
+__all__ = ["Design", "Factors", "StudySpec", "StudyStimulus", "Vary", "counterbalance", "expand",
+           "load_study", "resolve_study"]
 
 #: Stimulus keys that are factors of a study, never part of its base.
 FACTOR_KEYS = ("face", "expressions", "tears", "times")
@@ -187,6 +188,52 @@ def _value_label(x) -> str:
     return stable_hash(x)[:8]
 
 
+class Design(Model):
+    """How a study's pairs are split over participants' lists (``[design]``).
+
+    Attributes
+    ----------
+    lists : {"latin", "all"}
+        ``latin`` (the default): two counterbalanced lists, A and B, each holding one image of
+        every pair, with-tear in A for half the pairs and in B for the other half (a 2 x 2 Latin
+        square of pairs' halves by lists), so that no participant sees both images of a pair
+        and each list shows as many with- as without-tear images; it needs an even number of
+        pairs. ``all``: one list with every image.
+    repetitions : int
+        How often each image is shown in a list.
+    shuffle_seed : int
+        The seed of each list's trial order (the order is recorded in the exports).
+    """
+
+    lists: Literal["latin", "all"] = "latin"
+    repetitions: Integer = Field(default=1, ge=1, le=100)
+    shuffle_seed: Seed = 0
+
+
+def counterbalance(pair_ids: list[str], design: Design, *, where: str = "study") -> dict[str, list[tuple[str, str]]]:
+    """The lists of a design: list name -> [(pair id, "with" or "without"), ...], in the pairs'
+    order, each image ``design.repetitions`` times.
+
+    ``latin``: pair k's with-tear image in list A when k is even, else in B; the other image in
+    the other list. :class:`InputError` for an odd number of pairs (the lists would not hold as
+    many with- as without-tear images).
+    """
+    reps = design.repetitions
+    if design.lists == "all":
+        return {"all": [(p, tag) for p in pair_ids for tag in ("with", "without")
+                        for _ in range(reps)]}
+    if len(pair_ids) % 2:
+        raise InputError(f"{where}: key 'design.lists': a two-list Latin square needs an even "
+                         f"number of pairs to counterbalance, this study has {len(pair_ids)} "
+                         "(add or drop a level, or use lists = \"all\")")
+    lists: dict[str, list[tuple[str, str]]] = {"A": [], "B": []}
+    for k, p in enumerate(pair_ids):
+        first, second = ("A", "B") if k % 2 == 0 else ("B", "A")
+        lists[first] += [(p, "with")] * reps
+        lists[second] += [(p, "without")] * reps
+    return lists
+
+
 class StudySpec(Model):
     name: str
     description: str = ""
@@ -195,6 +242,8 @@ class StudySpec(Model):
     factors: Factors
     #: Factors over any other stimulus key (module text).
     vary: tuple[Vary, ...] = ()
+    #: How the pairs are split into participants' lists.
+    design: Design = Field(default_factory=Design)
 
     @field_validator("vary")
     @classmethod
@@ -416,4 +465,7 @@ def resolve_study(path, *, overrides: dict | None = None,
         stim = resolve(spec, base_dir=base_dir, source=where, name=name,
                        face_fingerprint=face_fingerprint, labels=labels)
         out.append(StudyStimulus(k, levels, stim))
+    # every pair is known now: a design that cannot counterbalance fails before any render
+    counterbalance([f"{k}:{t}" for k in range(len(out)) for t in study.factors.times],
+                   study.design, where=str(path))
     return study, out

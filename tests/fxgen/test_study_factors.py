@@ -141,3 +141,35 @@ def test07_cli_exit_2_and_nothing_written(tmp_path):
                           capture_output=True, text=True)
     assert done.returncode == 2 and "unknown stimulus key 'camra'" in done.stderr
     assert not out.exists()
+
+
+def test08_latin_square_lists_hold_one_image_of_every_pair():
+    from fxgen.spec.study import Design, counterbalance
+
+    pairs = [f"p{k}" for k in range(6)]
+    lists = counterbalance(pairs, Design())
+    assert set(lists) == {"A", "B"}
+    for name, trials in lists.items():
+        assert sorted(p for p, _ in trials) == pairs  # one image of each pair, once
+        tags = [t for _, t in trials]
+        assert tags.count("with") == tags.count("without") == 3
+    # no participant sees both images of a pair: a pair's images are in different lists
+    for p in pairs:
+        (a,) = [t for q, t in lists["A"] if q == p]
+        (b,) = [t for q, t in lists["B"] if q == p]
+        assert {a, b} == {"with", "without"}
+    rep = counterbalance(pairs, Design(lists="all", repetitions=2))["all"]
+    assert len(rep) == 2 * 2 * len(pairs)
+
+
+def test09_a_design_that_cannot_counterbalance_is_refused(tmp_path):
+    # 2 tear lists x 1 time... x 3 times = 6 pairs: fine; with 1 tear list and 3 times: 3 pairs
+    text = BASE.replace('tears = [ ["shed_left"], ["drip_left"] ]', 'tears = [ ["shed_left"] ]') \
+        .replace("times = [0.6]", "times = [0.3, 0.6, 0.9]")
+    path = tmp_path / "odd.toml"
+    path.write_text(text)
+    with pytest.raises(InputError, match=r"odd.toml: key 'design.lists': a two-list Latin square "
+                                         r"needs an even number of pairs .* has 3"):
+        resolve_study(path)
+    path.write_text(text + '\n[design]\nlists = "all"\n')
+    assert len(resolve_study(path)[1]) == 1
