@@ -6,8 +6,11 @@ Layout (``results/<study>/``)::
     stimuli/<label>_<image id>.variance.exr  its per-sample variance (``render.variance``)
     manifest.json, manifest.csv            every image (once) and every pair (by its images' ids)
     pairs.csv                              per pair: how and where its two images differ (FLIP too)
-    exports/psychopy_conditions.csv        a PsychoPy conditions file (a row per pair member)
-    exports/jspsych_timeline_variables.json jsPsych ``timeline_variables`` and ``preload``
+    exports/                               what experiment software reads, paths relative to
+                                           each file: per list (all, A, B) a PsychoPy
+                                           conditions file, a jsPsych timeline and a ready
+                                           page; norming pages; a codebook; jsPsych itself
+                                           (``outputs.exports``)
     index.html                             the set to look at: pairs side by side
     run.json                               versions, variant, machine, timings
     .fxgen/study.json                      which study owns the folder
@@ -28,6 +31,7 @@ import shutil
 
 from fxgen.errors import InputError
 from fxgen.fileio import file_sha256
+from outputs.exports import EXPORTS_DIR, study_trials, write_exports
 from outputs.results import check_output_folder, csv_text, write_json, write_text
 
 __all__ = ["StudyFolder"]
@@ -137,32 +141,27 @@ class StudyFolder:
     # -- the files an experiment reads -------------------------------------------------------
 
     def write_summary(self, *, description: str, spec: dict, images: list[dict],
-                      pairs: list[dict], run: dict) -> None:
-        """The manifests, the experiment files, the gallery and ``run.json``."""
+                      pairs: list[dict], run: dict, photographs=()) -> None:
+        """The manifests, the experiment files (:func:`outputs.exports.write_exports`: a
+        conditions file, a timeline and a ready page per list of the ``spec``'s ``[design]``,
+        norming pages, a codebook; ``photographs`` add the realism task), the gallery and
+        ``run.json``."""
         write_json(self.path / "manifest.json", {
             "study": self.study, "description": description, "spec": spec,
             "images": images, "pairs": pairs})
         write_text(self.path / "manifest.csv", csv_text(images))
         write_text(self.path / "pairs.csv", csv_text(pairs))
         by_id = {im["image_id"]: im for im in images}
-        keep = ("pair_id", "stimulus_id", "time", "face_label", "expressions", "tears")
-        # PsychoPy: a conditions file for a loop (TrialHandler / Builder), one row per image of
-        # each pair; `image` is relative to the study folder.
-        conditions = []
-        for p in pairs:
-            for tag, key in (("with", "with_image"), ("without", "without_image")):
-                conditions.append({"image": f"stimuli/{by_id[p[key]]['png']}", "tear": tag,
-                                   "image_id": p[key], **{k: p[k] for k in keep}})
-        write_text(self.path / "exports" / "psychopy_conditions.csv", csv_text(conditions))
-        # jsPsych: `timeline_variables` (jsPsych.timelineVariable("stimulus") in any image
-        # plugin) and the list to preload, each image once.
-        write_json(self.path / "exports" / "jspsych_timeline_variables.json", {
-            "timeline_variables": [{"stimulus": c["image"], **{k: v for k, v in c.items()
-                                                               if k != "image"}}
-                                   for c in conditions],
-            "preload": sorted({c["image"] for c in conditions}),
-        })
-        write_text(self.path / "index.html", _gallery(self.study, description, pairs, by_id))
+        # The study's [[vary]] factors are columns too; its [design] makes the lists.
+        factors = [v["name"] for v in spec.get("vary", ()) if isinstance(v, dict) and "name" in v]
+        trials = study_trials(images, pairs, stimuli=self.stimuli.name, factors=factors,
+                              design=spec.get("design"))
+        exported = write_exports(self.path, trials, study=self.study, description=description,
+                                 factors=factors, photographs=photographs,
+                                 record=self.state / "exports.json")
+        pages = [f"{EXPORTS_DIR}/{name}" for name in exported if name.endswith(".html")]
+        write_text(self.path / "index.html",
+                   _gallery(self.study, description, pairs, by_id, pages=pages))
         write_json(self.path / "run.json", {
             "study": self.study,
             "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
@@ -170,9 +169,12 @@ class StudyFolder:
             **run, "images": len(images), "pairs": len(pairs)})
 
 
-def _gallery(study: str, description: str, pairs: list[dict], by_id: dict) -> str:
-    """A self-contained HTML page: every pair side by side with its factors and differences."""
+def _gallery(study: str, description: str, pairs: list[dict], by_id: dict, *,
+             pages=()) -> str:
+    """A self-contained HTML page: every pair side by side with its factors and differences,
+    and links to the experiment ``pages`` (paths from the study folder)."""
     e = html.escape
+    links = " · ".join(f"<a href='{e(p)}'>{e(p.rsplit('/', 1)[-1])}</a>" for p in pages)
     rows = []
     for p in pairs:
         with_png, without_png = by_id[p["with_image"]]["png"], by_id[p["without_image"]]["png"]
@@ -189,7 +191,8 @@ def _gallery(study: str, description: str, pairs: list[dict], by_id: dict) -> st
         "body{font:14px system-ui,sans-serif;margin:1.5em;background:#222;color:#ddd}"
         "figure{display:inline-block;margin:0 1em 1.5em 0;vertical-align:top}"
         ".pair img{width:256px;height:auto;margin-right:2px;image-rendering:auto}"
-        "figcaption{max-width:520px}</style></head><body>"
+        "figcaption{max-width:520px}a{color:#9cf}</style></head><body>"
         f"<h1>{e(study)}</h1><p>{e(description)}</p>"
         f"<p>{len(pairs)} pairs; in each, left: with the tear, right: without.</p>"
+        + (f"<p>Run in a browser, from disk: {links}</p>" if links else "")
         + "".join(rows) + "</body></html>\n")

@@ -210,27 +210,50 @@ class Design(Model):
     shuffle_seed: Seed = 0
 
 
-def counterbalance(pair_ids: list[str], design: Design, *, where: str = "study") -> dict[str, list[tuple[str, str]]]:
-    """The lists of a design: list name -> [(pair id, "with" or "without"), ...], in the pairs'
-    order, each image ``design.repetitions`` times.
+def counterbalance(pairs: list[tuple[str, str, str]], design: Design, *,
+                   where: str = "study") -> dict[str, list[tuple[str, str]]]:
+    """The lists of a design: list name -> [(pair id, "with" or "without"), ...] in the pairs'
+    order, each ``design.repetitions`` times. ``pairs``: (pair id, with-tear image id,
+    without-tear image id) each.
 
-    ``latin``: pair k's with-tear image in list A when k is even, else in B; the other image in
-    the other list. :class:`InputError` for an odd number of pairs (the lists would not hold as
-    many with- as without-tear images).
+    ``latin``: pairs that share an image (a face's pairs at one time share the without-tear
+    image) form one group; the groups alternate, in the order of their first pair: a group
+    at an even position puts its with-tear images in list A and its without-tear images in B,
+    the next the other way round. No list then holds both images of any pair. Where that does
+    not give both lists as many with-tear images (an odd number of groups of equal size), the
+    design cannot counterbalance: :class:`InputError` naming ``design.lists``.
     """
     reps = design.repetitions
     if design.lists == "all":
-        return {"all": [(p, tag) for p in pair_ids for tag in ("with", "without")
+        return {"all": [(p, tag) for p, _, _ in pairs for tag in ("with", "without")
                         for _ in range(reps)]}
-    if len(pair_ids) % 2:
-        raise InputError(f"{where}: key 'design.lists': a two-list Latin square needs an even "
-                         f"number of pairs to counterbalance, this study has {len(pair_ids)} "
-                         "(add or drop a level, or use lists = \"all\")")
+    parent: dict[str, str] = {}
+
+    def root(i: str) -> str:
+        parent.setdefault(i, i)
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for _, w, wo in pairs:
+        parent[root(w)] = root(wo)
+    order: dict[str, int] = {}
+    for _, w, _ in pairs:
+        order.setdefault(root(w), len(order))
     lists: dict[str, list[tuple[str, str]]] = {"A": [], "B": []}
-    for k, p in enumerate(pair_ids):
-        first, second = ("A", "B") if k % 2 == 0 else ("B", "A")
+    for p, w, _ in pairs:
+        first, second = ("A", "B") if order[root(w)] % 2 == 0 else ("B", "A")
         lists[first] += [(p, "with")] * reps
         lists[second] += [(p, "without")] * reps
+    with_a = sum(t == "with" for _, t in lists["A"])
+    with_b = sum(t == "with" for _, t in lists["B"])
+    if with_a != with_b:
+        raise InputError(f"{where}: key 'design.lists': the two-list Latin square cannot "
+                         f"counterbalance these {len(pairs)} pairs ({len(order)} groups of pairs "
+                         f"that share an image; list A would get {with_a // reps} with-tear "
+                         f"images, B {with_b // reps}): add or drop a level, or use "
+                         "lists = \"all\"")
     return lists
 
 
@@ -466,6 +489,7 @@ def resolve_study(path, *, overrides: dict | None = None,
                        face_fingerprint=face_fingerprint, labels=labels)
         out.append(StudyStimulus(k, levels, stim))
     # every pair is known now: a design that cannot counterbalance fails before any render
-    counterbalance([f"{k}:{t}" for k in range(len(out)) for t in study.factors.times],
-                   study.design, where=str(path))
+    counterbalance([(s.stimulus.pair_id(t), s.stimulus.image_id(t, True),
+                     s.stimulus.image_id(t, False))
+                    for s in out for t in study.factors.times], study.design, where=str(path))
     return study, out

@@ -146,30 +146,41 @@ def test07_cli_exit_2_and_nothing_written(tmp_path):
 def test08_latin_square_lists_hold_one_image_of_every_pair():
     from fxgen.spec.study import Design, counterbalance
 
-    pairs = [f"p{k}" for k in range(6)]
-    lists = counterbalance(pairs, Design())
-    assert set(lists) == {"A", "B"}
-    for name, trials in lists.items():
-        assert sorted(p for p, _ in trials) == pairs  # one image of each pair, once
-        tags = [t for _, t in trials]
-        assert tags.count("with") == tags.count("without") == 3
-    # no participant sees both images of a pair: a pair's images are in different lists
-    for p in pairs:
-        (a,) = [t for q, t in lists["A"] if q == p]
-        (b,) = [t for q, t in lists["B"] if q == p]
-        assert {a, b} == {"with", "without"}
-    rep = counterbalance(pairs, Design(lists="all", repetitions=2))["all"]
-    assert len(rep) == 2 * 2 * len(pairs)
+    def check(pairs):
+        lists = counterbalance(pairs, Design())
+        assert set(lists) == {"A", "B"}
+        ids = [p for p, _, _ in pairs]
+        for trials in lists.values():
+            assert sorted(p for p, _ in trials) == sorted(ids)  # one image of each pair, once
+            tags = [t for _, t in trials]
+            assert tags.count("with") == tags.count("without") == len(pairs) // 2
+        # no participant sees both images of a pair, nor the same image as with and without
+        image = {(p, "with"): w for p, w, _ in pairs} | {(p, "without"): wo for p, _, wo in pairs}
+        for p in ids:
+            (a,) = [t for q, t in lists["A"] if q == p]
+            (b,) = [t for q, t in lists["B"] if q == p]
+            assert {a, b} == {"with", "without"}
+        for name, trials in lists.items():
+            shown = {image[t] for t in trials}
+            for p, w, wo in pairs:
+                assert not (w in shown and wo in shown), (name, p)
+        return lists
+
+    check([(f"p{k}", f"w{k}", f"o{k}") for k in range(6)])
+    # a still face: two tears share each time's without-tear image, groups of two pairs
+    check([("p0", "w0", "o0"), ("p1", "w1", "o0"), ("p2", "w2", "o1"), ("p3", "w3", "o1")])
+    rep = counterbalance([("p0", "w0", "o0")], Design(lists="all", repetitions=2))["all"]
+    assert rep == [("p0", "with")] * 2 + [("p0", "without")] * 2
 
 
 def test09_a_design_that_cannot_counterbalance_is_refused(tmp_path):
-    # 2 tear lists x 1 time... x 3 times = 6 pairs: fine; with 1 tear list and 3 times: 3 pairs
+    # one tear list at three times of a moving face: three pairs, three groups
     text = BASE.replace('tears = [ ["shed_left"], ["drip_left"] ]', 'tears = [ ["shed_left"] ]') \
         .replace("times = [0.6]", "times = [0.3, 0.6, 0.9]")
     path = tmp_path / "odd.toml"
     path.write_text(text)
-    with pytest.raises(InputError, match=r"odd.toml: key 'design.lists': a two-list Latin square "
-                                         r"needs an even number of pairs .* has 3"):
+    with pytest.raises(InputError, match=r"odd.toml: key 'design.lists': the two-list Latin square "
+                                         r"cannot counterbalance these 3 pairs \(3 groups"):
         resolve_study(path)
     path.write_text(text + '\n[design]\nlists = "all"\n')
     assert len(resolve_study(path)[1]) == 1

@@ -83,16 +83,19 @@ def test02_run_writes_pairs_manifests_and_exports(study_run):
         assert float(p["tear_pixels"]) > 1 and float(p["mean_abs_diff_in_tear"]) > 0
         # FLIP sees the difference, most of all where the tear is.
         assert 0 < float(p["flip_mean"]) < float(p["flip_mean_in_tear"]) <= 1
-    with open(out / "exports" / "psychopy_conditions.csv") as fh:
+    ex = out / "exports"  # every image once, named from the file's own folder
+    with open(ex / "psychopy_conditions_all.csv") as fh:
         cond = list(csv.DictReader(fh))
-    assert len(cond) == 4 and all((out / c["image"]).is_file() for c in cond)
-    assert sorted(c["tear"] for c in cond) == ["with", "with", "without", "without"]
-    js = json.loads((out / "exports" / "jspsych_timeline_variables.json").read_text())
-    assert [t["stimulus"] for t in js["timeline_variables"]] == [c["image"] for c in cond]
-    assert js["preload"] == sorted({c["image"] for c in cond})
+    assert len(cond) == 3 and all((ex / c["image_file"]).is_file() for c in cond)
+    assert sorted(c["tear"] for c in cond) == ["with", "with", "without"]
+    js = json.loads((ex / "jspsych_timeline_all.json").read_text())
+    assert [t["image_file"] for t in js["timeline_variables"]] == [c["image_file"] for c in cond]
+    assert js["preload"] == sorted({t["stimulus"] for t in js["timeline_variables"]})
+    assert (ex / "experiment_A.html").is_file() and (ex / "experiment_B.html").is_file()
     page = (out / "index.html").read_text()
     srcs = re.findall(r"src='([^']+)'", page)
-    assert sorted(srcs) == sorted(c["image"] for c in cond) and all((out / s).is_file() for s in srcs)
+    assert sorted(set(srcs)) == sorted(f"stimuli/{r['png']}" for r in rows)
+    assert len(srcs) == 4 and all((out / s).is_file() for s in srcs)
     run = json.loads((out / "run.json").read_text())
     assert run["images"] == 3 and run["variant"]
     assert len(list((out / ".fxgen" / "records").glob("*.json"))) == 2

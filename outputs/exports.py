@@ -1,0 +1,764 @@
+"""A study's experiment files: conditions, timelines, ready pages, a codebook (``exports/``).
+
+Every file names images by paths relative to its own folder, so an experiment saved beside it
+(a PsychoPy ``.psyexp`` in ``exports/``, or the pages here, opened from disk) finds them::
+
+    exports/
+      psychopy_conditions_<list>.csv    a PsychoPy conditions file: a row per trial of the list
+      jspsych_timeline_<list>.json      jsPsych ``timeline_variables`` and ``preload`` of the list
+      experiment_<list>.html            the list, ready to run in jsPsych from disk
+      norming_sadness.html              every image once, rated for sadness, 1 to 7
+      norming_realism.html              photograph or rendering? (when photographs are given)
+      photographs/                      copies of those photographs
+      codebook.csv                      every factor's numeric codes and labels
+      jspsych/                          jsPsych 8 and its plugins (``outputs/data/jspsych``)
+      README.md                         this layout, for whoever opens the folder
+
+Lists: ``all`` holds every image once; ``A`` and ``B`` (the study's ``[design] lists =
+"latin"``, the default) are the simple two-list counterbalanced design (:func:`two_lists`):
+each has a trial for every pair, showing one of its two images, and no list holds both images
+of any pair, so a participant given one list never sees the same face with and without its
+tear. Each list's rows are in the design's seeded order (``list_order``, from ``shuffle_seed``),
+each trial ``repetitions`` times. The writer takes trial rows that each carry a ``list_name``
+and writes one file of each kind per list, so other designs need no other writer.
+
+Columns (in the CSV and JSON files and in the pages' data): ``image_file`` (from the file's
+folder), ``list_name``, ``list_order``, each factor's label and code (:data:`FACTORS`, then
+the study's ``[[vary]]`` factors, ``<name>`` and ``<name>_code``), ``image_id`` and
+``pair_ids`` (the pairs the trial stands for, ``+``-joined). Codes: ``tear_code`` is 1 with
+the tear, 0 without; ``face_code`` is the face's place in the study's ``[factors] faces``
+(from 1); the other factors number their levels 1, 2, ... in sorted order (numbers by value);
+0 means the factor does not reach the image (``tears`` is ``none`` on a without-tear image;
+``time_s`` is empty on an image that is the same at every time, a still face without its
+tear, which the pairs of several times share; a ``[[vary]]`` factor reads ``n/a``). The names
+avoid ``image``, ``list`` and ``time``: PsychoPy Builder's image component is called ``image``
+by default, and a conditions column named like it, or like a Python builtin or module, clashes.
+
+The pages load jsPsych from ``jspsych/`` and have their trials inlined (a page opened from
+disk may not fetch a file), preload every image and stop with a message naming those that did
+not load, give each participant a new order from a seed recorded in the data, record every
+factor in each trial's data and save the data as CSV at the end (the browser's download).
+``?autorun=1`` runs a page through by itself (a test; the module's ``_RUNTIME`` says how).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import html
+import json
+import logging
+import posixpath
+import re
+import shutil
+from importlib import resources
+from pathlib import Path
+from urllib.parse import quote
+
+from fxgen._version import __version__
+from fxgen.errors import InputError
+from fxgen.fileio import staged_dir
+from fxgen.spec.study import NOT_APPLICABLE, Design, counterbalance
+from outputs.results import csv_text, write_text
+
+__all__ = ["EXPORTS_DIR", "FACTORS", "codebook", "factor_columns", "image_trials",
+           "jspsych_version", "study_trials", "two_lists", "write_exports"]
+
+log = logging.getLogger(__name__)
+
+#: The folder of the experiment files, inside a study folder.
+EXPORTS_DIR = "exports"
+#: Where the vendored jsPsych goes inside ``exports/`` (and the pages load it from).
+JSPSYCH_DIR = "jspsych"
+#: The factors of an image: (factor, label column, code column).
+FACTORS = (
+    ("tear", "tear", "tear_code"),
+    ("face", "face_label", "face_code"),
+    ("expressions", "expressions", "expressions_code"),
+    ("tears", "tears", "tears_code"),
+    ("time", "time_s", "time_code"),
+)
+#: The ``tears`` label of an image without a tear.
+NO_TEAR = "none"
+#: The one factor of the realism task (:func:`write_exports` with photographs).
+SOURCE_FACTOR = ("source", "source", "source_code")
+#: What code 0 means, by factor.
+ZERO_NOTES = {
+    "tear": "without the tear",
+    "tears": "no tear (a without-tear image)",
+    "time": "the image is the same at every time (a still face without its tear), shared by "
+            "pairs at several times",
+    "source": "a rendering from this study",
+    "vary": "n/a: the factor does not reach the image (a tear's factor on a without-tear "
+            "image, or a level this stimulus has not)",
+}
+#: What ``exports/`` held before lists (paths relative to the study folder): removed.
+_LEGACY = ("psychopy_conditions.csv", "jspsych_timeline_variables.json")
+#: File types a photograph for the realism task may have.
+PHOTO_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".gif", ".bmp")
+_LIST_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
+
+
+
+# -- trial rows --------------------------------------------------------------------------------
+
+
+def factor_columns(extra=()) -> tuple[tuple[str, str, str], ...]:
+    """The factors of the rows: :data:`FACTORS`, then each ``[[vary]]`` factor in ``extra``
+    (its name is its label column, ``<name>_code`` its code column)."""
+    return FACTORS + tuple((name, name, f"{name}_code") for name in extra)
+
+
+def image_trials(images: list[dict], pairs: list[dict], *, stimuli: str = "stimuli",
+                 factors=()) -> list[dict]:
+    """Every image once, as a trial row: its path from the study folder (``image``, e.g.
+    ``stimuli/<name>.png``), its factor levels, each with its code, its id and the ids of the
+    pairs it belongs to.
+
+    Parameters
+    ----------
+    images : list of dict
+        The manifest's image rows (``image_id``, ``png``, ``tear``, ``time``, ``face``,
+        ``face_label``, ``expressions``, ``tears`` and each ``[[vary]]`` factor), each image
+        once.
+    pairs : list of dict
+        The manifest's pair rows (``pair_id``, ``with_image``, ``without_image``, ``time``).
+    stimuli : str
+        The images' folder, relative to the study folder.
+    factors : sequence of str
+        The study's ``[[vary]]`` factors (columns of the image rows): a factor an image lacks
+        (a tear's factor on a without-tear image) reads ``n/a``, code 0.
+    """
+    clash = sorted(set(factors) & _COLUMNS)
+    if clash:
+        raise InputError(f"key 'vary.name': factor {clash[0]!r} is a column of the experiment "
+                         "files already; choose another name")
+    pairs_of: dict[str, list[dict]] = {}
+    for p in pairs:
+        for key in ("with_image", "without_image"):
+            pairs_of.setdefault(p[key], []).append(p)
+    rows = []
+    for im in images:
+        members = pairs_of.get(im["image_id"], [])
+        times = {float(p["time"]) for p in members}
+        with_tear = im["tear"] == "with"
+        # An image the pairs of several times share is the same at each of them: no time.
+        time = None if len(times) > 1 else (times.pop() if times else _float(im.get("time")))
+        row = {
+            "image": posixpath.join(stimuli, im["png"]),
+            "tear": "with" if with_tear else "without",
+            "face_label": str(im.get("face_label", "")),
+            "expressions": str(im.get("expressions") or "neutral"),
+            "tears": str(im.get("tears") or NO_TEAR) if with_tear else NO_TEAR,
+            "time_s": time,
+        }
+        for name in factors:
+            value = im.get(name)
+            row[name] = NOT_APPLICABLE if value is None or value == "" else str(value)
+        rows.append({**row, "image_id": im["image_id"],
+                     "pair_ids": "+".join(p["pair_id"] for p in members), "_face": im.get("face")})
+    _add_codes(rows, factors)
+    for row in rows:
+        del row["_face"]
+    return rows
+
+
+def _float(value) -> float | None:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def _add_codes(rows: list[dict], factors) -> None:
+    """Put each factor's code beside its label (the rule in the module's docstring)."""
+    if all(isinstance(r["_face"], int) and not isinstance(r["_face"], bool) for r in rows):
+        face_code = lambda r: r["_face"] + 1  # noqa: E731 (the face's place in the study)
+    else:  # rows from elsewhere: the labels in sorted order
+        faces = _levels(r["face_label"] for r in rows)
+        face_code = lambda r: faces[r["face_label"]]  # noqa: E731
+    codes = {"tear": lambda r: 1 if r["tear"] == "with" else 0, "face_label": face_code}
+    for col in ("expressions", "tears", "time_s", *factors):
+        levels = _levels(r[col] for r in rows)
+        codes[col] = lambda r, col=col, levels=levels: levels[r[col]]
+    names = {label_col: code_col for _, label_col, code_col in factor_columns(factors)}
+    for r in rows:
+        ordered = {}
+        for name, value in r.items():
+            ordered[name] = value
+            if name in codes:
+                ordered[names[name]] = codes[name](r)
+        r.clear()
+        r.update(ordered)
+
+
+#: Labels that get code 0: the factor does not reach the image.
+_ZERO_LABELS = frozenset({NO_TEAR, NOT_APPLICABLE, None})
+
+
+def _levels(values) -> dict:
+    """Codes 1, 2, ... for the distinct values in sorted order (numbers by value, before
+    text); 0 for those in :data:`_ZERO_LABELS`."""
+    values = set(values)
+    ordered = sorted(values - _ZERO_LABELS, key=lambda v: (0, _float(v), "") if _float(v) is not
+                     None else (1, 0.0, str(v)))
+    out = {v: k + 1 for k, v in enumerate(ordered)}
+    out.update({v: 0 for v in values & _ZERO_LABELS})
+    return out
+
+
+def two_lists(trials: list[dict], pairs: list[dict], *, repetitions: int = 1) -> list[dict]:
+    """The simple two-list counterbalanced design: the trial rows of lists ``A`` and ``B``,
+    one per pair (``repetitions`` times), each with its ``list_name``, as
+    :func:`fxgen.spec.study.counterbalance` assigns them: pairs that share an image are one
+    group and the groups alternate, so no list holds both images of any pair. A shared
+    without-tear image is a trial of each pair it stands for (``pair_ids`` names the one), so a
+    list can show it more than once. Images in no pair are left out.
+    """
+    by_id = {t["image_id"]: t for t in trials}
+    by_pair = {p["pair_id"]: p for p in pairs}
+    lists = counterbalance([(p["pair_id"], p["with_image"], p["without_image"]) for p in pairs],
+                           Design(lists="latin", repetitions=repetitions))
+    return [{"list_name": name, **by_id[by_pair[pid][f"{tag}_image"]], "pair_ids": pid}
+            for name in ("A", "B") for pid, tag in lists[name]]
+
+
+def study_trials(images: list[dict], pairs: list[dict], *, stimuli: str = "stimuli",
+                 design: dict | None = None, factors=()) -> list[dict]:
+    """The trial rows of a study's lists, each list in its seeded order (``list_order``).
+
+    ``all`` holds every image once; with the study's ``[design]`` ``lists = "latin"`` (the
+    default) and pairs, ``A`` and ``B`` follow (:func:`two_lists`). ``design`` (the
+    ``[design]`` table as a dict) also gives ``repetitions`` (each trial that often) and
+    ``shuffle_seed``: each list's rows are in the order of a SHA-256 hash of (seed, list,
+    image, repetition), the same on every machine and Python. ``factors``: the study's
+    ``[[vary]]`` factors (:func:`image_trials`).
+    """
+    design = {"lists": "latin", "repetitions": 1, "shuffle_seed": 0, **(design or {})}
+    reps = int(design["repetitions"])
+    trials = image_trials(images, pairs, stimuli=stimuli, factors=factors)
+    rows = [{"list_name": "all", **t} for t in trials for _ in range(reps)]
+    if design["lists"] == "latin" and pairs:
+        rows += two_lists(trials, pairs, repetitions=reps)
+    out = []
+    for name in dict.fromkeys(r["list_name"] for r in rows):
+        mine = _shuffled([r for r in rows if r["list_name"] == name], design["shuffle_seed"])
+        out += [{"list_name": name, "list_order": i + 1,
+                 **{k: v for k, v in r.items() if k != "list_name"}} for i, r in enumerate(mine)]
+    return out
+
+
+def _shuffled(rows: list[dict], seed) -> list[dict]:
+    """One list's rows in the order of a SHA-256 hash of (seed, list, image, pair ids, which
+    repetition): a shuffle that is the same on every machine and Python version."""
+    seen: dict[tuple, int] = {}
+    keyed = []
+    for r in rows:
+        what = (r["list_name"], r["image_id"], r["pair_ids"])
+        seen[what] = seen.get(what, -1) + 1
+        key = hashlib.sha256(json.dumps([seed, *what, seen[what]]).encode()).hexdigest()
+        keyed.append((key, r))
+    return [r for _, r in sorted(keyed, key=lambda kr: kr[0])]
+
+
+def codebook(trials: list[dict], factors=FACTORS) -> list[dict]:
+    """Every factor's codes in the rows: one row per (factor, code), with the label the rows
+    give it, the columns they are in, and what code 0 means (``note``)."""
+    out = []
+    for factor, label_col, code_col in factors:
+        seen = {}
+        for t in trials:
+            if t.get(code_col) is not None:
+                seen.setdefault(t[code_col], t.get(label_col))
+        for code in sorted(seen):
+            label = seen[code]
+            out.append({"factor": factor, "label_column": label_col, "code_column": code_col,
+                        "code": code, "label": "" if label is None else str(label),
+                        "note": ZERO_NOTES.get(factor, ZERO_NOTES["vary"]) if code == 0 else ""})
+    return out
+
+
+# -- writing -----------------------------------------------------------------------------------
+
+
+def jspsych_version() -> str:
+    """The vendored jsPsych's version (``outputs/data/jspsych/VERSIONS.json``)."""
+    record = json.loads((_vendored() / "VERSIONS.json").read_text())
+    return record["packages"]["jspsych"]["version"]
+
+
+def _vendored():
+    return resources.files("outputs") / "data" / "jspsych"
+
+
+def write_exports(study_folder, trials: list[dict], *, study: str, description: str = "",
+                  factors=(), photographs=(), record=None) -> list[str]:
+    """Write ``<study_folder>/exports/`` (the layout in the module's docstring); the names
+    written, relative to it.
+
+    Parameters
+    ----------
+    study_folder : path
+        The study folder; the rows' ``image`` paths are relative to it.
+    trials : list of dict
+        Trial rows (:func:`study_trials`), each with its ``list_name`` (letters, digits,
+        ``_`` and ``-``: it names files) and ``image``; the other keys become columns, in the
+        order of the first row. One file of each kind per list, in the order first seen.
+    study, description : str
+        Named in the pages and their data.
+    factors : sequence of str
+        The study's ``[[vary]]`` factors: in the codebook beside :data:`FACTORS`.
+    photographs : sequence of paths
+        Photographs for the realism task (``norming_realism.html``): each is copied into
+        ``exports/photographs/`` and shown among every rendered image. None: no such page.
+    record : path, optional
+        Where to keep the names of the files written (JSON), so that the next run removes
+        those it does not write again, and no others (a study folder's ``.fxgen/exports.json``).
+
+    The files are written into a staging folder and moved into place together; the files an
+    earlier run recorded and this one did not write are removed (and the two files of the
+    layout before lists), no others.
+    """
+    folder = Path(study_folder) / EXPORTS_DIR
+    lists: dict[str, list[dict]] = {}
+    for t in trials:
+        name = str(t.get("list_name", ""))
+        if not _LIST_NAME.fullmatch(name):
+            raise ValueError(f"list name {name!r}: use letters, digits, '_' and '-' (it names "
+                             "files)")
+        lists.setdefault(name, []).append(t)
+    photos = [Path(p) for p in photographs or ()]
+    for p in photos:
+        if not p.is_file() or p.suffix.lower() not in PHOTO_SUFFIXES:
+            raise InputError(f"photograph {p}: expected an image file "
+                             f"({', '.join(PHOTO_SUFFIXES)})")
+    # The norming tasks show every image once, whatever list it is in.
+    seen: dict[str, dict] = {}
+    for t in trials:
+        seen.setdefault(t["image_id"], {k: v for k, v in t.items()
+                                        if k not in ("list_name", "list_order")})
+    distinct = list(seen.values())
+    written: list[str] = []
+
+    def put(stage: Path, name: str, text: str) -> None:
+        write_text(stage / name, text)
+        written.append(name)
+
+    old = _previous(record)
+    with staged_dir(folder) as stage:
+        for name, rows in lists.items():
+            files = _files(rows, EXPORTS_DIR)
+            put(stage, f"psychopy_conditions_{name}.csv", csv_text(files))
+            put(stage, f"jspsych_timeline_{name}.json", _json_text({
+                "study": study, "list_name": name,
+                "timeline_variables": [{"stimulus": _url(f["image_file"]), **f} for f in files],
+                "preload": sorted({_url(f["image_file"]) for f in files})}))
+            put(stage, f"experiment_{name}.html", _page(
+                study, description, f"experiment_{name}", "keyboard", files, list_name=name))
+        book = codebook(trials, factor_columns(factors))
+        if distinct:
+            put(stage, "norming_sadness.html", _page(
+                study, description, "norming_sadness", "rating", _files(distinct, EXPORTS_DIR)))
+        if photos:
+            realism = [{**f, "source": "render", "source_code": 0}
+                       for f in _files(distinct, EXPORTS_DIR)]
+            for k, p in enumerate(photos):
+                name = f"photographs/{k + 1:03d}_{re.sub(r'[^A-Za-z0-9_.+=-]+', '-', p.name)}"
+                (stage / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(p, stage / name)
+                written.append(name)
+                realism.append({"image_file": name, "source": "photograph", "source_code": 1,
+                                "photograph": p.name})
+            put(stage, "norming_realism.html", _page(
+                study, description, "norming_realism", "choice", realism))
+            book += codebook(realism, (SOURCE_FACTOR,))
+        put(stage, "codebook.csv", csv_text(book))
+        put(stage, "README.md", _readme(study, lists, photos))
+        vendored = _vendored()
+        for entry in sorted(vendored.iterdir(), key=lambda e: e.name):
+            if entry.is_file():
+                name = f"{JSPSYCH_DIR}/{entry.name}"
+                (stage / JSPSYCH_DIR).mkdir(exist_ok=True)
+                (stage / name).write_bytes(entry.read_bytes())
+                written.append(name)
+    _prune(folder, old, set(written))
+    if record is not None:
+        write_text(record, _json_text({"files": sorted(written)}))
+    return written
+
+
+def _files(rows: list[dict], where: str) -> list[dict]:
+    """Rows as a file in ``where`` (relative to the study folder) names them: ``image``
+    becomes ``image_file``, relative to ``where``, first."""
+    out = []
+    for r in rows:
+        row = {"image_file": posixpath.relpath(r["image"], where)} if "image" in r else {}
+        row.update((k, v) for k, v in r.items() if k != "image")
+        out.append(row)
+    return out
+
+
+def _url(path: str) -> str:
+    """A relative path as a URL path (characters a file name may hold, percent-encoded)."""
+    return quote(path, safe="/+=@,;:!$'()*")
+
+
+def _json_text(data) -> str:
+    return json.dumps(data, indent=1) + "\n"
+
+
+def _previous(record) -> set[str]:
+    """The files an earlier run wrote (its ``record``), and those of the layout before lists
+    (a conditions file and a timeline that named images from the study folder)."""
+    try:
+        names = set(json.loads(Path(record).read_text())["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        names = set()
+    return names | set(_LEGACY)
+
+
+def _prune(folder: Path, old: set[str], keep: set[str]) -> None:
+    """Remove the files of ``old`` that are not in ``keep``, and folders left empty by that;
+    files fxgen did not write (an experiment saved beside its files) stay."""
+    for name in sorted(old - keep):
+        path = folder / name
+        if ".." in Path(name).parts or not path.is_file():
+            continue
+        path.unlink()
+        for parent in path.parents:
+            if parent == folder or any(parent.iterdir()):
+                break
+            parent.rmdir()
+
+
+# -- pages -------------------------------------------------------------------------------------
+
+#: What each kind of page asks, shows and records (the ``SETTINGS`` block of the page, which a
+#: researcher may edit in place).
+TASKS = {
+    "keyboard": {
+        "title": "experiment",
+        "instructions": "<p>You will see a series of faces, one at a time, each after a cross "
+                        "in the middle of the screen.</p><p>For each face, press <b>J</b> if the "
+                        "person looks sad and <b>F</b> if not. Answer as quickly and as "
+                        "accurately as you can.</p>",
+        "prompt": "<p>F: not sad &nbsp; &middot; &nbsp; J: sad</p>",
+        "keys": {"f": "not sad", "j": "sad"},
+        "response_column": "judgement",
+    },
+    "rating": {
+        "title": "sadness norming",
+        "instructions": "<p>You will see a series of faces, one at a time.</p><p>Rate how sad "
+                        "each face looks, from 1 (not at all sad) to 7 (very sad), by clicking "
+                        "a number. There are no right or wrong answers.</p>",
+        "prompt": "<p>How sad is this face?<br>1 = not at all sad, 7 = very sad</p>",
+        "buttons": ["1", "2", "3", "4", "5", "6", "7"],
+        "response_column": "sadness",
+        "numeric": True,
+    },
+    "choice": {
+        "title": "realism norming",
+        "instructions": "<p>You will see a series of pictures of faces, one at a time. Some are "
+                        "photographs of real people, some are computer renderings.</p><p>For "
+                        "each, click whether you think it is a photograph or a rendering.</p>",
+        "prompt": "<p>Is this a photograph or a computer rendering?</p>",
+        "buttons": ["photograph", "rendering"],
+        "response_column": "judged_source",
+        "numeric": False,
+    },
+}
+#: Settings every page shares.
+COMMON_SETTINGS = {
+    "fixation_ms": 500,
+    "stimulus_duration_ms": None,
+    "trial_duration_ms": None,
+    "image_height_px": None,
+    "randomize": True,
+    "background": "#767676",
+    "max_load_time_ms": 120000,
+    "autorun_ms": 50,
+    "end_message": "<p>Thank you! That is the end.</p>",
+}
+
+#: Columns of the experiment files and the pages' data besides the factors' (a ``[[vary]]``
+#: factor of one of these names is refused): the rows', jsPsych's and the pages' own.
+_COLUMNS = frozenset(
+    {"image", "image_file", "list_name", "list_order", "image_id", "pair_ids", "stimulus",
+     "source", "source_code", "photograph"}
+    | {c for f in FACTORS for c in f[1:]}
+    | {"trial_type", "trial_index", "time_elapsed", "plugin_version", "rt", "response",
+       "rt_key_duration", "success", "timeout", "failed_images", "failed_audio",
+       "failed_video"}
+    | {"phase", "trial_number", "study", "page", "participant", "order_seed", "fxgen_version",
+       "jspsych_version", "started", "image_natural_width", "image_natural_height"}
+    | {task["response_column"] for task in TASKS.values()})
+
+
+def _script_json(data, indent=None) -> str:
+    """JSON that is safe inside a ``<script>`` element: no ``</`` (written ``<\\/``, which
+    JSON reads as ``</``) and no ``<!--``, so the HTML stays readable where it is edited."""
+    text = json.dumps(data, indent=indent, ensure_ascii=False)
+    return text.replace("</", "<\\/").replace("<!--", "\\u003c!--")
+
+
+def _page(study: str, description: str, page: str, task: str, rows: list[dict], *,
+          list_name: str | None = None) -> str:
+    """A self-contained jsPsych page (from ``exports/``) running ``rows``: the trials inlined,
+    the vendored jsPsych loaded from ``jspsych/``."""
+    settings = {**{k: v for k, v in TASKS[task].items() if k != "title"}, **COMMON_SETTINGS}
+    info = {
+        "study": study, "page": page, "task": task, "list_name": list_name,
+        "fxgen_version": __version__,
+        "images": sorted({_url(r["image_file"]) for r in rows}),
+        "trials": [{"stimulus": _url(r["image_file"]), "data": r} for r in rows],
+    }
+    title = f"{study}: {TASKS[task]['title']}" + (f", list {list_name}" if list_name else "")
+    e = html.escape
+    scripts = "".join(f"<script src='{JSPSYCH_DIR}/{name}'></script>\n" for name in (
+        "jspsych.js", "plugin-preload.js", "plugin-html-keyboard-response.js",
+        "plugin-image-keyboard-response.js", "plugin-image-button-response.js"))
+    return (
+        "<!doctype html>\n<html lang='en'>\n<head>\n<meta charset='utf-8'>\n"
+        f"<title>{e(title)}</title>\n"
+        f"<!-- fxgen {e(__version__)}: {e(description)}. Runs from disk: open this file in a "
+        "browser. Test run: add ?autorun=1 to the address (answers every trial by itself and "
+        "shows the data instead of saving them; &save=1 saves them too). "
+        "Other options: ?participant=ID, ?seed=S (the order's seed). -->\n"
+        f"<link rel='stylesheet' href='{JSPSYCH_DIR}/jspsych.css'>\n{scripts}"
+        f"<style>{_CSS}</style>\n</head>\n<body>\n"
+        "<div id='fxgen-status' role='alert' hidden></div>\n"
+        "<div id='fxgen-experiment'></div>\n"
+        "<!-- SETTINGS: what the page asks and shows; edit here (JSON). instructions, prompt: "
+        "HTML; keys (key: answer) or buttons, and the data column the answer goes in "
+        "(response_column); fixation_ms: the cross before each image (0: none); "
+        "stimulus_duration_ms: how long the image shows (null: until the answer); "
+        "trial_duration_ms: the longest a trial waits (null: no limit); image_height_px (null: "
+        "the image's own size); randomize: true, a new order per participant (order_seed in "
+        "the data), false, the list's order (list_order); background; max_load_time_ms: how "
+        "long the preload may take; autorun_ms: the answer's delay in a test run. -->\n"
+        "<script type='application/json' id='fxgen-settings'>\n"
+        f"{_script_json(settings, indent=1)}\n</script>\n"
+        "<script type='application/json' id='fxgen-page'>\n"
+        f"{_script_json(info)}\n</script>\n"
+        f"<script>\n{_RUNTIME}</script>\n</body>\n</html>\n")
+
+
+_CSS = """
+html, body { margin: 0; height: 100%; }
+#fxgen-experiment { height: 100vh; }
+#fxgen-status { position: fixed; top: 0; left: 0; right: 0; z-index: 10; padding: 0.5em 1.5em;
+  background: #fff3f0; color: #600; border-bottom: 2px solid #a00; font: 15px sans-serif;
+  max-height: 45vh; overflow-y: auto; }
+.fxgen-fixation { font-size: 60px; font-weight: bold; }
+/* A trial's image stands alone in the middle, where the fixation cross was; the prompt and
+   the buttons hang below it (in that order), out of the layout. */
+.fxgen-trial { position: relative; }
+.fxgen-trial .fxgen-prompt, .fxgen-trial #jspsych-image-button-response-btngroup {
+  position: absolute; left: 50%; transform: translateX(-50%); width: max-content;
+  max-width: 90vw; }
+.fxgen-trial .fxgen-prompt { top: 100%; }
+.fxgen-trial #jspsych-image-button-response-btngroup { top: calc(100% + 1em); }
+.fxgen-trial:has(.fxgen-prompt) #jspsych-image-button-response-btngroup {
+  top: calc(100% + 5.5em); }
+#fxgen-data { text-align: left; font-size: 11px; max-width: 95vw; overflow-x: auto; }
+"""
+
+# The page's program: read the settings and the trials, preload every image (stopping with a
+# message naming what did not load), run the trials in an order seeded and recorded, and save
+# the data as CSV at the end. With ?autorun=1 it answers each trial after autorun_ms and
+# writes a summary into the title, "done N trials, M images loaded, F failed, B blank" (B:
+# trials whose image had no pixels when shown), and the data into <pre id="fxgen-data">
+# instead of the download (&save=1: that too; a download can stall headless Chromium's
+# virtual time).
+_RUNTIME = r"""
+"use strict";
+(function () {
+  const read = (id) => JSON.parse(document.getElementById(id).textContent);
+  const S = read("fxgen-settings");
+  const PAGE = read("fxgen-page");
+  const params = new URLSearchParams(window.location.search);
+  const AUTORUN = params.get("autorun") === "1";
+  const status = document.getElementById("fxgen-status");
+  const esc = (s) => String(s).replace(/[&<>"']/g, (c) => ({"&": "&amp;", "<": "&lt;",
+    ">": "&gt;", '"': "&quot;", "'": "&#39;"}[c]));
+  document.body.style.background = S.background;
+
+  const jsPsych = initJsPsych({display_element: "fxgen-experiment", on_finish: finish});
+  const participant = params.get("participant") || jsPsych.randomization.randomID(8);
+  const seed = jsPsych.randomization.setSeed(params.get("seed") || undefined);
+  jsPsych.data.addProperties({
+    study: PAGE.study, page: PAGE.page, participant: participant, order_seed: seed,
+    fxgen_version: PAGE.fxgen_version, jspsych_version: jsPsych.version(),
+    started: new Date().toISOString(),
+  });
+
+  const loaded = [], failed = [];
+  let stopped = false;
+  function settle(timedOut) {
+    const answered = loaded.length + failed.length >= PAGE.images.length;
+    if (stopped || !(timedOut || (failed.length && answered))) return;
+    stopped = true;
+    const missing = failed.filter((f) => f !== "timeout");
+    const what = timedOut ? `loading stopped after ${S.max_load_time_ms / 1000} s with ` +
+      `${PAGE.images.length - loaded.length} of ${PAGE.images.length} images not loaded`
+      : `${missing.length} of ${PAGE.images.length} images could not be loaded`;
+    document.title = `failed: ${what}`;
+    status.innerHTML = `<p><b>The experiment cannot run: ${esc(what)}.</b> This page looks for ` +
+      "its images at paths relative to itself: keep the study folder whole, with " +
+      "<code>stimuli/</code> beside <code>exports/</code>.</p>" +
+      (missing.length ? "<ul>" + missing.map((f) => `<li><code>${esc(f)}</code></li>`).join("") +
+       "</ul>" : "");
+    status.hidden = false;
+    console.error("fxgen: " + what, missing);
+  }
+
+  const auto = (respond) => AUTORUN ? {on_load: () => setTimeout(respond, S.autorun_ms)} : {};
+  function press(key) {
+    const target = jsPsych.getDisplayContainerElement();
+    for (const type of ["keydown", "keyup"]) {
+      target.dispatchEvent(new KeyboardEvent(type, {key: key, bubbles: true}));
+    }
+  }
+  function click(index) {
+    const buttons = document.querySelectorAll("#jspsych-image-button-response-btngroup button");
+    buttons[Math.min(index, buttons.length - 1)].click();
+  }
+
+  const timeline = [{
+    type: jsPsychPreload, images: PAGE.images,
+    message: `<p>Loading ${PAGE.images.length} images…</p>`,
+    continue_after_error: false, show_detailed_errors: true, max_load_time: S.max_load_time_ms,
+    error_message: "<p>The experiment cannot start: not every image could be loaded.</p>",
+    on_success: (file) => { loaded.push(file); settle(false); },
+    on_error: (file) => { failed.push(file); settle(file === "timeout"); },
+    data: {phase: "preload"},
+  }, {
+    type: jsPsychHtmlKeyboardResponse, choices: [" "], data: {phase: "instructions"},
+    stimulus: S.instructions + "<p>Press the space bar to begin.</p>", ...auto(() => press(" ")),
+  }];
+  const rows = S.randomize ? jsPsych.randomization.shuffle(PAGE.trials) : PAGE.trials.slice();
+  rows.forEach((row, i) => {
+    if (S.fixation_ms > 0) {
+      timeline.push({type: jsPsychHtmlKeyboardResponse, choices: "NO_KEYS",
+        stimulus: "<div class='fxgen-fixation'>+</div>", trial_duration: S.fixation_ms,
+        data: {phase: "fixation"}});
+    }
+    timeline.push(stimulusTrial(row, i + 1));
+  });
+
+  function stimulusTrial(row, order) {
+    let shown = null;
+    const look = () => {
+      const img = document.querySelector("#jspsych-image-keyboard-response-stimulus, " +
+                                         "#jspsych-image-button-response-stimulus");
+      shown = img ? [img.naturalWidth || 0, img.naturalHeight || 0] : [0, 0];
+    };
+    const trial = {
+      stimulus: row.stimulus, stimulus_height: S.image_height_px, render_on_canvas: false,
+      prompt: S.prompt ? `<div class='fxgen-prompt'>${S.prompt}</div>` : null,
+      css_classes: ["fxgen-trial"], stimulus_duration: S.stimulus_duration_ms,
+      trial_duration: S.trial_duration_ms, data: {phase: "trial", trial_number: order, ...row.data},
+    };
+    const keyboard = PAGE.task === "keyboard";
+    const choices = keyboard ? Object.keys(S.keys) : S.buttons;
+    return {...trial,
+      type: keyboard ? jsPsychImageKeyboardResponse : jsPsychImageButtonResponse,
+      choices: choices, ...(keyboard ? {} : {button_layout: "flex"}),
+      on_load: () => {
+        look();
+        if (AUTORUN) {
+          const pick = Math.floor(Math.random() * choices.length);
+          setTimeout(() => keyboard ? press(choices[pick]) : click(pick), S.autorun_ms);
+        }
+      },
+      on_finish: (data) => {
+        data.image_natural_width = shown[0];
+        data.image_natural_height = shown[1];
+        const label = data.response === null || data.response === undefined ? null
+          : keyboard ? S.keys[data.response] : choices[data.response];
+        data[S.response_column] = label !== null && S.numeric ? Number(label) : label;
+      }};
+  }
+
+  function finish() {
+    const data = jsPsych.data.get();
+    const trials = data.filter({phase: "trial"}).count();
+    const blank = data.filter({phase: "trial", image_natural_width: 0}).count();
+    const name = `${PAGE.study}_${PAGE.page}_${participant}.csv`;
+    let saved = "";
+    if (!AUTORUN || params.get("save") === "1") {
+      try {
+        data.localSave("csv", name);
+        saved = `<p>Your responses were saved as <code>${esc(name)}</code> (in your browser's ` +
+          "downloads).</p><p><button class='jspsych-btn' id='fxgen-save'>Save again</button></p>";
+      } catch (err) {
+        saved = `<p>The responses could not be saved (${esc(err)}): please tell the ` +
+          "experimenter.</p>";
+      }
+    }
+    const display = jsPsych.getDisplayElement();
+    display.innerHTML = S.end_message + saved;
+    const again = document.getElementById("fxgen-save");
+    if (again) again.onclick = () => data.localSave("csv", name);
+    if (AUTORUN) {
+      document.title = `done ${trials} trials, ${loaded.length} images loaded, ` +
+        `${failed.length} failed, ${blank} blank`;
+      const pre = document.createElement("pre");
+      pre.id = "fxgen-data";
+      pre.textContent = data.csv();
+      display.appendChild(pre);
+    }
+  }
+
+  jsPsych.run(timeline);
+})();
+"""
+
+
+def _readme(study: str, lists: dict, photos: list) -> str:
+    """``exports/README.md``: what each file is, for whoever opens the folder."""
+    names = ", ".join(f"`{n}` ({len(rows)} trials)" for n, rows in lists.items())
+    files = [
+        ("`psychopy_conditions_<list>.csv`", "a PsychoPy conditions file (a loop's Conditions): "
+         "a row per trial, `image_file` and every factor"),
+        ("`jspsych_timeline_<list>.json`", "jsPsych `timeline_variables` (`stimulus` is the "
+         "image) and the `preload` list"),
+        ("`experiment_<list>.html`", "the list, ready to run in jsPsych: open it in a browser, "
+         "from disk"),
+        ("`norming_sadness.html`", "every image once, rated for sadness from 1 (not at all sad) "
+         "to 7 (very sad)"),
+        *([("`norming_realism.html`, `photographs/`", "photograph or rendering? The photographs "
+            "given, among every image")] if photos else []),
+        ("`codebook.csv`", "every factor's numeric codes and labels (factor, its columns, code, "
+         "label, what 0 means)"),
+        ("`jspsych/`", "jsPsych 8 and its plugins, with their licence (the pages load them "
+         "from here)"),
+    ]
+    table = "\n".join(f"| {name} | {holds} |" for name, holds in files)
+    return f"""# {study}: experiment files
+
+Every file here names images by paths relative to this folder (`../stimuli/<name>.png`):
+keep the study folder whole (its `stimuli/` beside `exports/`), and save your own experiment
+here, beside them: a later `fxgen study` run rewrites the files it wrote (listed in the study
+folder's `.fxgen/exports.json`) and leaves yours. Lists: {names}. `all` holds every image once. `A` and `B` are the simple
+two-list counterbalanced design: each has a trial for every with/without-tear pair showing
+one of its two images, and no list holds both images of any pair, so give each participant
+one of them (a without-tear image that several pairs share is a trial of each: `pair_ids`).
+`list_order` is the study's seeded order (`[design] shuffle_seed`).
+
+| file | holds |
+|---|---|
+{table}
+
+The pages preload every image and stop with a message naming any that did not load; each
+participant gets a new random order from a seed recorded in the data (`order_seed`; `?seed=S`
+in the address repeats an order, `?participant=ID` names the participant; `"randomize": false`
+keeps the list's own order); at the end the data are saved as CSV through the browser's
+download, one row per trial with every factor. What a page asks and shows is in its
+`SETTINGS` block (JSON, near the end of the file). `?autorun=1` runs it through once,
+answering by itself, to check it.
+
+Codes: `tear_code` 1 with the tear, 0 without; `face_code` the face's place in the study's
+`faces`; the others number the levels 1, 2, ... in sorted order; 0 where a factor does not
+reach the image (`tears` is `none` without a tear; `time_s` is empty on an image that is the
+same at every time; a `[[vary]]` factor reads `n/a`).
+"""
