@@ -233,12 +233,17 @@ def study_trials(images: list[dict], pairs: list[dict], *, stimuli: str = "stimu
     image, repetition), the same on every machine and Python. ``factors``: the study's
     ``[[vary]]`` factors (:func:`image_trials`).
     """
-    design = {"lists": "latin", "repetitions": 1, "shuffle_seed": 0, **(design or {})}
+    design = {"lists": None, "repetitions": 1, "shuffle_seed": 0, **(design or {})}
     reps = int(design["repetitions"])
     trials = image_trials(images, pairs, stimuli=stimuli, factors=factors)
     rows = [{"list_name": "all", **t} for t in trials for _ in range(reps)]
-    if design["lists"] == "latin" and pairs:
-        rows += two_lists(trials, pairs, repetitions=reps)
+    if design["lists"] != "all" and pairs:
+        try:
+            rows += two_lists(trials, pairs, repetitions=reps)
+        except InputError as err:
+            if design["lists"] == "latin":  # asked for: checked before rendering already
+                raise
+            log.warning("no counterbalanced lists A and B, only 'all': %s", err)
     out = []
     for name in dict.fromkeys(r["list_name"] for r in rows):
         mine = _shuffled([r for r in rows if r["list_name"] == name], design["shuffle_seed"])

@@ -193,8 +193,10 @@ class Design(Model):
 
     Attributes
     ----------
-    lists : {"latin", "all"}
-        ``latin`` (the default): two counterbalanced lists, A and B, each holding one image of
+    lists : {"latin", "all"} or None
+        None (the default): ``latin`` where the study's pairs can be counterbalanced, else
+        only the list of every image (and a warning). ``latin``: two counterbalanced lists, A
+        and B, each holding one image of
         every pair, with-tear in A for half the pairs and in B for the other half (a 2 x 2 Latin
         square of pairs' halves by lists), so that no participant sees both images of a pair
         and each list shows as many with- as without-tear images; it needs an even number of
@@ -205,7 +207,7 @@ class Design(Model):
         The seed of each list's trial order (the order is recorded in the exports).
     """
 
-    lists: Literal["latin", "all"] = "latin"
+    lists: Literal["latin", "all"] | None = None
     repetitions: Integer = Field(default=1, ge=1, le=100)
     shuffle_seed: Seed = 0
 
@@ -224,7 +226,7 @@ def counterbalance(pairs: list[tuple[str, str, str]], design: Design, *,
     design cannot counterbalance: :class:`InputError` naming ``design.lists``.
     """
     reps = design.repetitions
-    if design.lists == "all":
+    if design.lists == "all":  # (None is taken as latin here: the caller decides)
         return {"all": [(p, tag) for p, _, _ in pairs for tag in ("with", "without")
                         for _ in range(reps)]}
     parent: dict[str, str] = {}
@@ -488,8 +490,10 @@ def resolve_study(path, *, overrides: dict | None = None,
         stim = resolve(spec, base_dir=base_dir, source=where, name=name,
                        face_fingerprint=face_fingerprint, labels=labels)
         out.append(StudyStimulus(k, levels, stim))
-    # every pair is known now: a design that cannot counterbalance fails before any render
-    counterbalance([(s.stimulus.pair_id(t), s.stimulus.image_id(t, True),
-                     s.stimulus.image_id(t, False))
-                    for s in out for t in study.factors.times], study.design, where=str(path))
+    # every pair is known now: a design asked for that cannot counterbalance fails before any
+    # render
+    if study.design.lists == "latin":
+        counterbalance([(s.stimulus.pair_id(t), s.stimulus.image_id(t, True),
+                         s.stimulus.image_id(t, False))
+                       for s in out for t in study.factors.times], study.design, where=str(path))
     return study, out

@@ -179,6 +179,8 @@ def test09_a_design_that_cannot_counterbalance_is_refused(tmp_path):
         .replace("times = [0.6]", "times = [0.3, 0.6, 0.9]")
     path = tmp_path / "odd.toml"
     path.write_text(text)
+    assert len(resolve_study(path)[1]) == 1  # by default: only the list of every image
+    path.write_text(text + '\n[design]\nlists = "latin"\n')  # asked for: refused
     with pytest.raises(InputError, match=r"odd.toml: key 'design.lists': the two-list Latin square "
                                          r"cannot counterbalance these 3 pairs \(3 groups"):
         resolve_study(path)

@@ -91,7 +91,9 @@ def test02_run_writes_pairs_manifests_and_exports(study_run):
     js = json.loads((ex / "jspsych_timeline_all.json").read_text())
     assert [t["image_file"] for t in js["timeline_variables"]] == [c["image_file"] for c in cond]
     assert js["preload"] == sorted({t["stimulus"] for t in js["timeline_variables"]})
-    assert (ex / "experiment_A.html").is_file() and (ex / "experiment_B.html").is_file()
+    # its two pairs share their without-tear image: one group, which two lists cannot split
+    # evenly, so by default only the list of every image
+    assert (ex / "experiment_all.html").is_file() and not (ex / "experiment_A.html").exists()
     page = (out / "index.html").read_text()
     srcs = re.findall(r"src='([^']+)'", page)
     assert sorted(set(srcs)) == sorted(f"stimuli/{r['png']}" for r in rows)
