@@ -95,6 +95,9 @@ class StudyFolder:
         if self._replace:
             self._remove_owned()
         self.records.mkdir(parents=True, exist_ok=True)
+        # a record's temporary file, left by a run killed while writing it (kill -9)
+        for tmp in self.records.glob(".*.json"):
+            tmp.unlink(missing_ok=True)
         write_json(self.state / "study.json", {"study": self.study})
 
     def abandon(self) -> None:
@@ -115,6 +118,8 @@ class StudyFolder:
         """Every recorded stimulus, by id (unreadable records are ignored)."""
         out = {}
         for path in sorted(self.records.glob("*.json")) if self.records.is_dir() else ():
+            if path.name.startswith("."):  # a record being written (or left half-written)
+                continue
             try:
                 record = json.loads(path.read_text())
                 out[record["stimulus_id"]] = record

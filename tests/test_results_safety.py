@@ -94,9 +94,14 @@ def test02_the_output_place_is_checked_before_anything_else(files, tmp_path, cap
     assert blocker.read_text() == "in the way"
 
 
+def _records(folder: Path) -> list[Path]:
+    """The finished stimuli's records (not a record's temporary file while it is written)."""
+    return [p for p in (folder / ".fxgen" / "records").glob("*.json") if not p.name.startswith(".")]
+
+
 def _wait_for_record(folder: Path, proc, limit_s: float = 300.0) -> None:
     start = time.monotonic()
-    while not list((folder / ".fxgen" / "records").glob("*.json")):
+    while not _records(folder):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() - start < limit_s
         time.sleep(0.02)
@@ -110,8 +115,10 @@ def test03_a_killed_study_resumes_with_what_was_finished(files, tmp_path, varian
     _wait_for_record(out, proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    done_before = len(list((out / ".fxgen" / "records").glob("*.json")))
+    done_before = len(_records(out))
     assert 1 <= done_before < 4
+    # as if killed while writing a record: its temporary file, half-written
+    (out / ".fxgen" / "records" / ".3f6cc2e1d0e0a25c.k1ll3d.json").write_text('{"stimulus_id": "3f6')
     again = _fxgen("study", str(files / "study.toml"), "--out", str(out))
     assert again.returncode == 0, again.stderr
     assert f"{4 - done_before} of 4 stimuli rendered, {done_before} reused" in again.stdout
@@ -133,7 +140,7 @@ def test04_ctrl_c_stops_with_one_line_and_no_partial_file(files, tmp_path, varia
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith("interrupted: ") and "of 4 stimuli complete; run again to finish" in lines[0]
     assert not _leftovers(out)
-    records = len(list((out / ".fxgen" / "records").glob("*.json")))
+    records = len(_records(out))
     images = {p.stem for p in (out / "stimuli").glob("*.exr")}
     assert images == {p.stem for p in (out / "stimuli").glob("*.png")}  # whole images only
     assert int(lines[0].split()[1]) == records
