@@ -20,6 +20,9 @@ it (Markdown and JSON) in ``results/bench/``.
   procedural head.
 * ``water``: the shed tear at t = 1 s against dry skin, inside its mask: mean luminance and
   brightest-1 % ratios (:mod:`cli.bench_water`).
+* ``study``: the example study ``scenes/studies/tears_closeup.toml`` at its own settings and at
+  128 x 128, 9 spp: wall time, Mitsuba's render time and share, images per minute, the
+  harness's time by stage (:mod:`cli.bench_study`).
 """
 
 from __future__ import annotations
@@ -52,10 +55,11 @@ DEFORM_FRAMES: int = 40
 
 
 def add_arguments(p) -> None:
-    p.add_argument("which", choices=("render", "deform", "memory", "face", "water"),
+    p.add_argument("which", choices=("render", "deform", "memory", "face", "water", "study"),
                    help="which benchmark")
     p.add_argument("--out", type=Path, default=Path("results/bench"), help="where the tables go")
-    p.add_argument("--quick", action="store_true", help="render: a tenth of the frames")
+    p.add_argument("--quick", action="store_true",
+                   help="render: a tenth of the frames; study: 96x96 and 64x64 images")
     p.add_argument("--frames", type=int, default=300, help="memory: frames to render")
 
 
@@ -67,6 +71,10 @@ def run(args) -> int:
         deform_bench(args.out)
     elif args.which == "face":
         face_bench(args.out, quick=args.quick)
+    elif args.which == "study":  # cli/bench_study.py: where a study's wall time goes
+        from cli.bench_study import study_bench
+
+        study_bench(args.out, quick=args.quick)
     elif args.which == "water":  # cli/bench_water.py: luminance under a shed film vs dry skin
         from cli.bench_water import water_bench
 

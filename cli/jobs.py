@@ -35,6 +35,8 @@ from outputs import images as image_files
 from outputs import movie
 from outputs.results import check_output_folder, image_stem, write_image, write_json
 from outputs.study import StudyFolder
+from render.live import Stages
+from render.masks import difference_mask
 from render.metrics import luminance, pair_metrics
 from render.pair import Image, Renderer
 from render.variants import versions
@@ -206,48 +208,107 @@ def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool
     }, written.display
 
 
-def _render_times(stim, renderer, source, stage: Path, *, pair: bool, written: dict,
-                  without_cache: dict, on_image=None) -> tuple[list[dict], list[dict]]:
-    """Render ``stim`` at each of its times into ``stage``: (new image rows, pair rows).
+@dataclass
+class _Work:
+    """One stimulus to render: its renderer, its frame source and (in a study) its levels."""
 
-    ``written`` maps image ids already written (this run or before) to their rows: they are not
-    written again. ``without_cache`` maps without-tear image ids to images rendered in this run,
-    so a pair whose without-tear image another pair has already is rendered half.
+    stim: object
+    renderer: Renderer
+    source: object
+    levels: dict | None = None
+
+
+def _display(stim, img: Image) -> np.ndarray:
+    s = stim.settings
+    return image_files.display_codes(img.rgba, background=s.background,
+                                     exposure_ev=s.exposure_ev, bits=s.png_bits)
+
+
+def _without_images(works, keeper, stage: Path, written: dict, stages: Stages) -> dict:
+    """Every without-tear image the pairs of ``works`` need, rendered once each, in order:
+    ``{image id: (Image, display codes)}``. Those not in ``written`` (image id -> manifest
+    row) are written into ``stage`` and added to it.
+
+    They come first, before any with-tear image: they share one scene layout (no tears), so
+    the scene is loaded once and brought to each in place, and each with-tear image then
+    finds its partner ready for the difference mask it is written with.
     """
-    new_rows, pairs = [], []
+    out: dict = {}
+    for w in works:
+        for t in w.stim.times:
+            image_id = w.stim.image_id(t, False)
+            if image_id in out:
+                continue
+            with stages.timer("frame"):
+                frame = w.source.at(t, tears=False)
+            img = keeper.image(w.renderer, frame, with_tear=False)
+            with stages.timer("write"):
+                if image_id in written:
+                    display = _display(w.stim, img)
+                else:
+                    written[image_id], display = _write(stage, w.stim, w.renderer, img, t, False)
+                    if w.levels is not None:
+                        _levels(written[image_id], w.stim, w.levels)
+            out[image_id] = (img, display)
+    return out
+
+
+def _with_images(w: _Work, keeper, stage: Path, written: dict, without: dict | None,
+                 stages: Stages, on_image=None) -> list[dict]:
+    """``w``'s with-tear image at each of its times, written into ``stage`` unless
+    ``written`` has it; with ``without`` (see :func:`_without_images`) its pair rows."""
+    pairs = []
+    stim = w.stim
     for t in stim.times:
-        frame = source.at(t)
-        frame.check_tears()
+        with stages.timer("frame"):
+            frame = w.source.at(t)
+        with stages.timer("check"):
+            frame.check_tears()
         with_id = stim.image_id(t, True)
-        if not pair:
+        if without is None:
             if with_id not in written:
-                img_w = renderer.render(frame, with_tear=True)
-                written[with_id], _ = _write(stage, stim, renderer, img_w, t, True)
-                new_rows.append(written[with_id])
+                img_w = keeper.image(w.renderer, frame, with_tear=True)
+                with stages.timer("write"):
+                    written[with_id], _ = _write(stage, stim, w.renderer, img_w, t, True)
             if on_image:
                 on_image()
             continue
-        without_id = stim.image_id(t, False)
-        pair_images = renderer.pair(frame, without_tear=without_cache.get(without_id))
-        without_cache[without_id] = pair_images.without_tear
-        img_w, img_o, diff = pair_images.with_tear, pair_images.without_tear, pair_images.diff_mask
-        display = {}
-        for image_id, img, with_tear in ((with_id, img_w, True), (without_id, img_o, False)):
-            if image_id in written:  # written already (by another pair, or an earlier run)
-                s = stim.settings
-                display[image_id] = image_files.display_codes(
-                    img.rgba, background=s.background, exposure_ev=s.exposure_ev, bits=s.png_bits)
+        img_w = keeper.image(w.renderer, frame, with_tear=True)
+        img_o, display_o = without[stim.image_id(t, False)]
+        with stages.timer("metrics"):
+            diff = difference_mask(img_w.pixels, img_o.pixels)
+        with stages.timer("write"):
+            if with_id in written:  # written already (by another pair, or an earlier run)
+                display_w = _display(stim, img_w)
             else:
-                written[image_id], display[image_id] = _write(
-                    stage, stim, renderer, img, t, with_tear, diff if with_tear else None)
-                new_rows.append(written[image_id])
-        metrics = pair_metrics(img_w.rgba, img_o.rgba, img_w.tear_mask, diff, display[with_id],
-                               display[without_id], bits=stim.settings.png_bits)
+                written[with_id], display_w = _write(stage, stim, w.renderer, img_w, t, True,
+                                                     diff)
+                if w.levels is not None:
+                    _levels(written[with_id], stim, w.levels)
+        with stages.timer("metrics"):
+            metrics = pair_metrics(img_w.rgba, img_o.rgba, img_w.tear_mask, diff, display_w,
+                                   display_o, bits=stim.settings.png_bits)
         pairs.append({"pair_id": stim.pair_id(t), "stimulus_id": stim.id, "time": float(t),
-                      "with_image": with_id, "without_image": without_id, **metrics})
+                      "with_image": with_id, "without_image": stim.image_id(t, False),
+                      **metrics})
         if on_image:
             on_image()
-    return new_rows, pairs
+    return pairs
+
+
+def _image_order(stim, pair: bool) -> list[str]:
+    """The ids of a rendered stimulus's images in manifest order: by time, with then without."""
+    out = []
+    for t in stim.times:
+        out.append(stim.image_id(t, True))
+        if pair:
+            out.append(stim.image_id(t, False))
+    return out
+
+
+def _tear_set(w: _Work) -> tuple:
+    """The labels of a stimulus's tears: stimuli with the same set share a scene layout."""
+    return tuple(t.label for t in w.stim.tears)
 
 
 @dataclass(frozen=True)
@@ -262,39 +323,50 @@ class StimulusResult:
 
 
 def render_stimulus(stim, out_dir, *, pair: bool = True, face=None, variant: str | None = None,
-                    what: str = "output folder") -> StimulusResult:
+                    what: str = "output folder", scenes: str = "inplace") -> StimulusResult:
     """Render a resolved stimulus at each of its times into ``out_dir``.
 
     Writes each distinct image once, as ``<label>_<image id>.exr`` / ``.png`` (the with-tear
     image, and with ``pair`` the without-tear one; with ``render.variance`` each with its
     ``.variance.exr``), and ``<name>_<stimulus id>.json``: the full
     spec, versions, every image and every pair (by its images' ids) with its metrics.
-    ``face`` is the face when the stimulus was resolved with a fingerprint of one.
+    ``face`` is the face when the stimulus was resolved with a fingerprint of one. ``scenes``
+    (:data:`render.live.MODES`): one scene brought to each image in place, or ``"fresh"``
+    loaded for each (the same bits, slower).
     """
+    from render.live import SceneKeeper, Stages
+
     out = check_output_folder(out_dir, what=what)
     renderer = Renderer(stim, variant=variant, pairs=pair)
     source = FrameSource.for_stimulus(stim, FaceCache(face).get(stim))
     done = 0
     message = (lambda: f"interrupted: {done} of {len(stim.times)} times complete; nothing was "
                        "written, run again to render them")
+    stages = Stages()
+    keeper = SceneKeeper(scenes, stages)
+    work = _Work(stim, renderer, source)
     with stop_on_ctrl_c(message):
-        with staged_dir(out) as stage:
-            written: dict = {}
+        try:
+            with staged_dir(out) as stage:
+                written: dict = {}
 
-            def count():
-                nonlocal done
-                done += 1
+                def count():
+                    nonlocal done
+                    done += 1
 
-            rows, pairs = _render_times(stim, renderer, source, stage, pair=pair, written=written,
-                                        without_cache={}, on_image=count)
-            manifest = {
-                "stimulus_id": stim.id, "name": stim.name, "source": stim.source,
-                "variant": renderer.choice.variant, "variant_reason": renderer.choice.reason,
-                **versions(), "spec": stim.full,
-                "images": rows, "pairs": pairs,
-            }
-            name = f"{slug(stim.name)}_{stim.id}.json"
-            write_json(stage / name, manifest)
+                without = _without_images([work], keeper, stage, written, stages) if pair else None
+                pairs = _with_images(work, keeper, stage, written, without, stages, on_image=count)
+                rows = [written[i] for i in dict.fromkeys(_image_order(stim, pair))]
+                manifest = {
+                    "stimulus_id": stim.id, "name": stim.name, "source": stim.source,
+                    "variant": renderer.choice.variant, "variant_reason": renderer.choice.reason,
+                    **versions(), "spec": stim.full,
+                    "images": rows, "pairs": pairs,
+                }
+                name = f"{slug(stim.name)}_{stim.id}.json"
+                write_json(stage / name, manifest)
+        finally:
+            keeper.close()
     return StimulusResult(stim.id, renderer.choice.variant, out / name, rows, pairs)
 
 
@@ -302,7 +374,8 @@ def render_stimulus(stim, out_dir, *, pair: bool = True, face=None, variant: str
 
 
 def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
-              replace: bool = False, variant: str | None = None, what: str = "study folder") -> dict:
+              replace: bool = False, variant: str | None = None, what: str = "study folder",
+              scenes: str = "inplace") -> dict:
     """Render a study into ``out_dir`` (default ``results/<name>``); ``run.json``'s data.
 
     Every stimulus is validated before any is rendered; the folder is checked and claimed;
@@ -310,72 +383,116 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
     Ctrl-C) renders only what is missing or no longer matches its checksums.
     ``overrides`` are merged into every stimulus (``{"render": {"spp": 16}}``); ``face`` (for
     tests and scripts) replaces every stimulus's face.
+
+    Order. The stimuli of one face (consecutive in the study's grid) are rendered together:
+    first every without-tear image they need, then their with-tear images, stimuli with the
+    same tears one after another, so that one loaded scene serves each run of images
+    (:class:`render.live.SceneKeeper`; ``scenes="fresh"`` loads a scene for every image, to
+    the same bits). A stimulus is recorded as soon as its with-tear images are written. The
+    manifests list images and pairs in the study's own order whatever the rendering order.
+    The returned data (and ``run.json``) hold the seconds spent per stage (``stages_s``).
     """
     from fxgen.spec.study import resolve_study
+    from render.live import SceneKeeper, Stages
 
-    study, stimuli = resolve_study(path, overrides=overrides,
-                                   face_fingerprint=face.fingerprint() if face is not None else None)
-    out = Path(out_dir) if out_dir is not None else Path("results") / study.name
-    folder = StudyFolder(out, study.name, replace=replace, what=what)
-    renderers = {}
-    for item in stimuli:  # the variant is chosen (and checked) before anything renders
-        renderers[item.index] = Renderer(item.stimulus, variant=variant)
-    folder.claim()
-    done = folder.completed()
+    start = _time.perf_counter()
+    stages = Stages()
+    with stages.timer("setup"):
+        study, stimuli = resolve_study(path, overrides=overrides,
+                                       face_fingerprint=face.fingerprint() if face is not None
+                                       else None)
+        out = Path(out_dir) if out_dir is not None else Path("results") / study.name
+        folder = StudyFolder(out, study.name, replace=replace, what=what)
+        renderers = {}
+        for item in stimuli:  # the variant is chosen (and checked) before anything renders
+            renderers[item.index] = Renderer(item.stimulus, variant=variant)
+        folder.claim()
+        done = folder.completed()
     faces = FaceCache(face)
     images: dict[str, dict] = {}
-    pairs: list[dict] = []
+    stim_pairs: dict = {}  # stimulus index -> its pair rows (labels added)
+    reused: dict = {}  # stimulus index -> its record's image ids
     counts = {"rendered": 0, "reused": 0}
-    start = _time.perf_counter()
-    without_cache: dict = {}
-    last_face = None
+    keeper = SceneKeeper(scenes, stages)
 
     def message():
         n = counts["rendered"] + counts["reused"]
         return f"interrupted: {n} of {len(stimuli)} stimuli complete; run again to finish"
 
+    def labels_of(levels):
+        return {**{k: levels[k] for k in ("face_label", "expressions", "tears")},
+                **levels.get("factors", {}), **levels.get("tear_factors", {})}
+
+    groups: list[list] = []  # consecutive stimuli of one face, still to render
+    last_face = None
+    for item in stimuli:
+        stim = item.stimulus
+        record = done.get(stim.id)
+        if record is not None and folder.still_valid(record):
+            log.info("stimulus %s: files match the record, not rendered again", stim.id)
+            for row in record["images"]:
+                images.setdefault(row["image_id"], row)
+            reused[item.index] = [row["image_id"] for row in record["images"]]
+            stim_pairs[item.index] = [{**p, **labels_of(item.levels)} for p in record["pairs"]]
+            counts["reused"] += 1
+            continue
+        face_key = stable_hash(stim.full["face"])
+        if face_key != last_face or not groups:  # without-tear images are shared within a face
+            groups.append([])
+            last_face = face_key
+        groups[-1].append(item)
+
     with stop_on_ctrl_c(message), _abandon_on_failure(folder):
-        for item in stimuli:
-            stim, levels = item.stimulus, item.levels
-            labels = {**{k: levels[k] for k in ("face_label", "expressions", "tears")},
-                      **levels.get("factors", {}), **levels.get("tear_factors", {})}
-            record = done.get(stim.id)
-            if record is not None and folder.still_valid(record):
-                log.info("stimulus %s: files match the record, not rendered again", stim.id)
-                for row in record["images"]:
-                    images.setdefault(row["image_id"], row)
-                pairs += [{**p, **labels} for p in record["pairs"]]
-                counts["reused"] += 1
-                continue
-            t0 = _time.perf_counter()
-            face_key = stable_hash(stim.full["face"])
-            if face_key != last_face:  # without-tear images are shared within one identity
-                without_cache, last_face = {}, face_key
-            source = FrameSource.for_stimulus(stim, faces.get(stim))
-            with staged_dir(folder.stimuli) as stage:
-                rows, stim_pairs = _render_times(stim, renderers[item.index], source, stage,
-                                                 pair=True, written=images,
-                                                 without_cache=without_cache)
-            stim_images = sorted({p[k] for p in stim_pairs for k in ("with_image", "without_image")})
-            for row in rows:
-                _levels(row, stim, levels)
-            folder.record({"stimulus_id": stim.id, "levels": levels,
-                           "images": [images[i] for i in stim_images], "pairs": stim_pairs})
-            pairs += [{**p, **labels} for p in stim_pairs]
-            counts["rendered"] += 1
-            log.info("stimulus %s rendered in %.1f s", stim.id, _time.perf_counter() - t0)
+        try:
+            for group in groups:
+                works = []
+                for item in group:
+                    with stages.timer("face"):
+                        face_obj = faces.get(item.stimulus)
+                    with stages.timer("frame"):
+                        source = FrameSource.for_stimulus(item.stimulus, face_obj)
+                    works.append(_Work(item.stimulus, renderers[item.index], source, item.levels))
+                with staged_dir(folder.stimuli) as stage:
+                    without = _without_images(works, keeper, stage, images, stages)
+                order = sorted(range(len(works)), key=lambda k: _tear_set(works[k]))
+                for k in order:
+                    w, item = works[k], group[k]
+                    t0 = _time.perf_counter()
+                    with staged_dir(folder.stimuli) as stage:
+                        pairs = _with_images(w, keeper, stage, images, without, stages)
+                    with stages.timer("record"):
+                        ids = sorted({p[c] for p in pairs for c in ("with_image", "without_image")})
+                        folder.record({"stimulus_id": w.stim.id, "levels": item.levels,
+                                       "images": [images[i] for i in ids], "pairs": pairs})
+                    stim_pairs[item.index] = [{**p, **labels_of(item.levels)} for p in pairs]
+                    counts["rendered"] += 1
+                    log.info("stimulus %s rendered in %.1f s", w.stim.id,
+                             _time.perf_counter() - t0)
+                del without
+        finally:
+            keeper.close()
+    pairs = [p for item in stimuli for p in stim_pairs.get(item.index, ())]
     for p in pairs:
         if p["tear_pixels"] == 0:
             log.warning("pair %s (%s; %s; %s; t = %g s): no tear is seen, the two images differ only "
                         "by the tear's shadow and light, if at all (not formed yet, or fallen away?)",
                         p["pair_id"], p["face_label"], p["expressions"], p["tears"], p["time"])
-    image_rows = list(images.values())
+    order: dict[str, None] = {}
+    for item in stimuli:  # the manifest's order: the study's, however the images were rendered
+        ids = reused.get(item.index) or _image_order(item.stimulus, True)
+        order.update(dict.fromkeys(ids))
+    image_rows = [images[i] for i in order if i in images]
     run = {"variant": renderers[stimuli[0].index].choice.variant if stimuli else None,
-           **versions(), **counts, "seconds": round(_time.perf_counter() - start, 2)}
-    folder.write_summary(description=study.description, spec=study.model_dump(mode="json"),
-                         images=image_rows, pairs=pairs, run=run)
+           **versions(), **counts, "scene_loads": keeper.loads, "scene_updates": keeper.updates,
+           "stages_s": stages.as_dict()}
+    with stages.timer("summary"):
+        run["seconds"] = round(_time.perf_counter() - start, 2)
+        folder.write_summary(description=study.description, spec=study.model_dump(mode="json"),
+                             images=image_rows, pairs=pairs, run=run)
     return {"study": study.name, "out": str(out), "images": len(image_rows), "pairs": len(pairs),
-            "stimuli": len(stimuli), **counts, "seconds": run["seconds"]}
+            "stimuli": len(stimuli), **counts, "seconds": round(_time.perf_counter() - start, 2),
+            "scene_loads": keeper.loads, "scene_updates": keeper.updates,
+            "stages_s": stages.as_dict()}
 
 
 @contextmanager

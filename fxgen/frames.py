@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,6 +28,9 @@ from fxgen.tears import tears_at
 __all__ = ["Frame", "FrameSource", "build_face"]
 
 log = logging.getLogger(__name__)
+
+#: Moved faces kept per rest face (:meth:`FrameSource.face_at`).
+MOVED_FACES_KEPT = 4
 
 
 def build_face(spec: FaceSpec) -> Face:
@@ -123,10 +127,12 @@ class FrameSource:
         self.tracks = {b.name: read_arkit_track(b.track, b.track_fps)
                        for b in self.blendshapes if b.track is not None}
         self.deformer: Deformer | None = None
+        self._layers_key = None
         if self.layers:
             key = ("deformer", tuple(json.dumps(la.model_dump(mode="json"), sort_keys=True)
                                      for la in self.layers))
             self.deformer = face.memo(key, lambda: prepare(face, self.layers))
+            self._layers_key = key
         self.tear_specs = [t for t in tears if isinstance(t, (DripTear, ShedTear, PoolTear))]
         self.mesh_tears = [(t.name, _read_tear_mesh(t), MAX_TEAR_EMBED_MM + t.embed_depth_mm)
                            for t in tears if isinstance(t, MeshTear)]
@@ -156,10 +162,31 @@ class FrameSource:
         return total
 
     def face_at(self, time: float) -> Face:
-        """The face at ``time``: the rest face itself when no expression moves it."""
+        """The face at ``time``: the rest face itself when no expression moves it.
+
+        The moved faces of the last few states are kept on the rest face
+        (:data:`MOVED_FACES_KEPT`) and shared by every source of the same face: the
+        with-tear and without-tear images of a time, and stimuli that differ only in their
+        tears, get one face object, whose normals, tear paths and drip hang points are
+        computed once."""
         weights = {k: v for k, v in self.weights_at(time).items() if v != 0.0}
+        if not weights and self.deformer is None:
+            return self.face
+        key = (self._layers_key, tuple(sorted(weights.items())),
+               float(time) if self.deformer is not None else None)
+        kept = self.face.memo(("moved_faces",), OrderedDict)
+        if key in kept:
+            kept.move_to_end(key)
+            return kept[key]
+        face = self._face_at(time, weights)
+        kept[key] = face
+        while len(kept) > MOVED_FACES_KEPT:
+            kept.popitem(last=False)
+        return face
+
+    def _face_at(self, time: float, weights: dict) -> Face:
         if not weights:
-            return self.face if self.deformer is None else self.deformer.face_at(time)
+            return self.deformer.face_at(time)
         morphs = self.face.morphs
         coarse = morphs.coarse_delta(weights)
         skin = (np.asarray(self.face.skin.vertices) if self.deformer is None
@@ -170,14 +197,17 @@ class FrameSource:
                  if name in self.face.parts}
         return self.face.with_skin_vertices(skin, parts)
 
-    def at(self, time: float, *, wetness: bool = True) -> Frame:
+    def at(self, time: float, *, wetness: bool = True, tears: bool = True) -> Frame:
         """Everything geometric at animation ``time`` (see :class:`Frame`); ``wetness=False``
-        skips the skin's wetness (mesh export needs none)."""
+        skips the skin's wetness (mesh export needs none), ``tears=False`` the tears (and
+        their wetness: a without-tear image needs the face alone)."""
         time = float(time)
         if not np.isfinite(time):
             raise InputError(f"time must be finite, got {time!r}")
         face = self.face_at(time)
         wet = np.zeros(len(face.skin.vertices), np.float32) if wetness else None
+        if not tears:
+            return Frame(time, face, (), wet)
         tears: list = []
         if self.tear_specs:
             tears, w = tears_at(face, self.tear_specs, time)

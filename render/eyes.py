@@ -571,4 +571,7 @@ def part_textures(face, name: str) -> tuple[dict | None, np.ndarray | None]:
             a.setflags(write=False)
         return tex, uv
 
-    return rest.memo(("eye_textures", name), build)
+    from fxgen.face.cache import stored  # seconds per face: kept across runs too
+
+    return rest.memo(("eye_textures", name),
+                     lambda: stored(rest, "eye_textures", [name], build))

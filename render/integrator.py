@@ -27,12 +27,16 @@ run once per ray; :func:`resolve_integrator` falls back to ``path`` there.
 
 This module also holds ``rgbmoment`` (:func:`_moment_class`), which wraps any integrator and
 adds the first and second moments of each pixel's RGB samples, for the variance image
-(``render.variance``).
+(``render.variance``), and ``primaryaov`` (:func:`_primary_class`), which wraps the integrator
+of every stimulus image: the tear mask, depth and normals traced in the same render, and the
+pixels whose film sum would depend on thread timing recorded sample by sample (module
+:mod:`render.film`).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 
 import drjit as dr  # module globals: dr.syntax recompiles the methods below against them
 import mitsuba as mi
@@ -47,7 +51,25 @@ MOMENT_NAME = "rgbmoment"
 #: Its AOV channels, in the film after R, G, B, A: the first and the second moment of each
 #: linear RGB channel over a pixel's samples (with the box filter: their plain means).
 MOMENT_AOVS = ("m1.R", "m1.G", "m1.B", "m2.R", "m2.G", "m2.B")
+#: The integrator that adds the primary-ray AOVs of a stimulus image (:func:`_primary_class`).
+PRIMARY_NAME = "primaryaov"
+#: Its AOV channels, last in the film: how many of a pixel's n x n tear-mask cells see a tear
+#: first, whether the ray through the pixel's centre hits anything, and where (world mm) and
+#: with which shading normal. Read from the film's *raw* sums (``film.bitmap(raw=True)``):
+#: only one sample of each pixel writes a nonzero value, so each sum is that value exactly.
+PRIMARY_AOVS = ("fx.tear_cells", "fx.hit", "fx.P.X", "fx.P.Y", "fx.P.Z", "fx.N.X", "fx.N.Y",
+                "fx.N.Z")
+#: The channels of an RGBA film before its AOVs: R, G, B, A and the weight.
+FILM_BASE_CHANNELS = 5
+#: An AOV ``primaryaov`` adds (always 0) where its film would otherwise have a power-of-two
+#: channel count: Mitsuba's ImageBlock then adds a sample's channels as one packet, in another
+#: order, and the image's bits change (measured with 8 channels, see :func:`_moment_class`).
+PRIMARY_PAD = "fx.pad"
 _registered: set[str] = set()  # variants they are registered in
+
+
+def _power_of_two(n: int) -> bool:
+    return n > 0 and n & (n - 1) == 0
 
 
 def register() -> None:
@@ -57,6 +79,7 @@ def register() -> None:
         return
     mi.register_integrator(NAME, lambda props: _integrator_class()(props))
     mi.register_integrator(MOMENT_NAME, lambda props: _moment_class()(props))
+    mi.register_integrator(PRIMARY_NAME, lambda props: _primary_class()(props))
     _registered.add(mi.variant())
 
 
@@ -261,3 +284,173 @@ def _moment_class():
 
     _MOMENT_CLASSES[mi.variant()] = RgbMomentIntegrator
     return RgbMomentIntegrator
+
+
+_PRIMARY_CLASSES: dict[str, type] = {}
+
+
+@dr.syntax
+def _tear_cells(scene, sensor, xs, ys, px, py, j, spp: int, n: int, tears):
+    """How many of each lane's tear-mask cells (``j``, ``j + spp``, ... of its pixel's n x n)
+    see a tear first (see :func:`_primary_class`)."""
+    cells = mi.Float(0.0)
+    k = mi.UInt32(0)
+    rounds = math.ceil(n * n / spp)
+    while dr.hint(k < rounds, label="primaryaov cells"):
+        c = j + k * spp
+        on = c < n * n
+        cy = c // n
+        cx = c - cy * n
+        pos = mi.Point2f(dr.gather(mi.Float, xs, px * n + cx, on),
+                         dr.gather(mi.Float, ys, py * n + cy, on))
+        ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5), on)
+        si = scene.ray_intersect(ray, on)
+        shape = dr.reinterpret_array(mi.UInt32, si.shape)
+        tear = mi.Bool(False)
+        for t in tears:
+            tear |= shape == t
+        cells += dr.select(on & si.is_valid() & tear, 1.0, 0.0)
+        k += 1
+    return cells
+
+
+@dr.syntax
+def _centre_hit(scene, sensor, xc, yc, px, py, first):
+    """Where the ray through each pixel's centre meets the scene, traced by the lanes
+    ``first``: (hit, point, shading normal)."""
+    hit = mi.Bool(False)
+    p = mi.Point3f(0.0)
+    nrm = mi.Normal3f(0.0)
+    k = mi.UInt32(0)
+    while dr.hint(k < 1, label="primaryaov centre"):
+        pos = mi.Point2f(dr.gather(mi.Float, xc, px, first), dr.gather(mi.Float, yc, py, first))
+        ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5), first)
+        si = scene.ray_intersect(ray, first)
+        hit = first & si.is_valid()
+        p = mi.Point3f(si.p)
+        nrm = mi.Normal3f(si.sh_frame.n)
+        k += 1
+    return hit, p, nrm
+
+
+def _primary_class():
+    """``primaryaov``: the image of the ``nested`` integrator, unchanged, plus the primary-ray
+    AOVs of :data:`PRIMARY_AOVS`, all in the one ``mi.render`` (one kernel, no second pass).
+
+    Lanes. Mitsuba's render loop (JIT variants) traces ``width x height x spp`` lanes, lane
+    ``i`` being sample ``i % spp`` of pixel ``i // spp`` (row-major); ``sample`` sees them all
+    at once. Sample ``j`` of a pixel traces the tear-mask cells ``j, j + spp, ...`` of its
+    ``n x n`` cells (``subpixels`` n): the rays of :func:`render.masks.tear_coverage`, from the
+    same float32 film positions (:func:`render.masks.cell_positions`), through
+    ``sensor.sample_ray`` and ``scene.ray_intersect`` as there, so each cell sees what the
+    separate pass saw and the mask is the same to the bit; sample 0 also traces the ray through
+    the pixel's centre (depth and normals). The cell count is written as a float (an integer:
+    the sum is exact in any order); the centre ray's hit point and normal only by sample 0
+    (every other sample adds exactly 0).
+
+    Tears are the shapes whose id starts with ``tear_``, compared by registry id (passed as
+    opaque values, so one kernel serves every scene of the same make-up).
+
+    Film sums that depend on thread timing. drjit's LLVM backend runs a kernel in blocks of
+    lanes (:func:`render.film.launch_block_size`), one thread a block; where a block boundary
+    falls inside a pixel's samples (spp not a power of two), two threads add that pixel's
+    samples into the film and the order of their float additions, so the pixel's last bits,
+    varies from run to run. Each such pixel's samples (R, G, B and alpha) are scattered into
+    :attr:`straddle` (one slot per block boundary, each lane its own entry: no race), and
+    :func:`render.film.settle` replaces those pixels by a sum in a fixed order.
+    """
+    if mi.variant() in _PRIMARY_CLASSES:
+        return _PRIMARY_CLASSES[mi.variant()]
+
+    from render import film as _film
+
+    class PrimaryAovIntegrator(mi.SamplingIntegrator):
+        def __init__(self, props):
+            super().__init__(props)
+            self.nested = props.get("nested")
+            if not isinstance(self.nested, mi.SamplingIntegrator):
+                raise TypeError("primaryaov: 'nested' must be a sampling integrator")
+            self.subpixels = int(props.get("subpixels", 4))
+            self.tear_prefix = str(props.get("tear_prefix", "tear_"))
+            self.layout = None  # where the next render's block boundaries cut pixels
+            self.straddle = None  # and those pixels' samples, after it
+            self._ready = None
+            self._cells = None
+
+        def aov_names(self):
+            names = [f"nested.{n}" for n in self.nested.aov_names()] + list(PRIMARY_AOVS)
+            if _power_of_two(FILM_BASE_CHANNELS + len(names)):
+                names.append(PRIMARY_PAD)  # see PRIMARY_PAD
+            return names
+
+        def prepare(self, scene, spp: int) -> None:
+            """Set up the next render of ``scene`` at ``spp`` (call before ``mi.render``):
+            the cells' film positions, the tears' registry ids and the buffer for cut pixels,
+            all evaluated here, so that ``sample`` evaluates nothing and the render stays one
+            kernel (an evaluation inside ``sample`` split it into several, each compiled
+            anew)."""
+            from render.masks import cell_positions
+
+            size = scene.sensors()[0].film().crop_size()
+            width, height = int(size[0]), int(size[1])
+            if self._cells is None or self._cells[0] != (width, height):
+                n = self.subpixels
+                arrays = (*cell_positions(width, height, n), *cell_positions(width, height, 1))
+                self._cells = ((width, height), tuple(mi.Float(a) for a in arrays))
+            tears = [dr.opaque(mi.UInt32, int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]))
+                     for s in scene.shapes() if s.id().startswith(self.tear_prefix)]
+            self.layout = _film.straddling(width, height, int(spp))
+            buf = None
+            if self.layout.slots:  # one buffer a channel: a second scatter into a buffer
+                # would evaluate the first (and with it the whole path) in a kernel of its own
+                buf = [dr.zeros(mi.Float, self.layout.slots * int(spp)) for _ in range(4)]
+                dr.make_opaque(*buf)
+            self._ready = (width, height, int(spp), tears, buf)
+            self.straddle = None
+            dr.eval()
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            L, valid, aovs = self.nested.sample(scene, sampler, ray, medium, active)
+            if self._ready is None:
+                raise RuntimeError("primaryaov: call prepare(scene, spp) before each render")
+            width, height, spp, tears, buf = self._ready
+            self._ready = None
+            lanes = dr.width(ray.o.x)
+            if spp * width * height != lanes:
+                raise RuntimeError(f"primaryaov: {lanes} lanes for a {width}x{height} film at "
+                                   f"{spp} spp")
+            xs, ys, xc, yc = self._cells[1]
+            n = self.subpixels
+            lane = dr.arange(mi.UInt32, lanes)
+            pixel = lane // spp
+            j = lane - pixel * spp
+            py = pixel // width
+            px = pixel - py * width
+            sensor = scene.sensors()[0]
+            # Symbolic loops, so that the rays are traced inside the render's one kernel (an
+            # eager ray_intersect here evaluates its inputs, and with them the whole path).
+            cells = (_tear_cells(scene, sensor, xs, ys, px, py, j, spp, n, tears) if tears
+                     else mi.Float(0.0))
+            hit, p, nrm = _centre_hit(scene, sensor, xc, yc, px, py, j == 0)
+            zero = mi.Float(0.0)
+            extra = [cells, dr.select(hit, 1.0, 0.0)]
+            extra += [dr.select(hit, p[i], zero) for i in range(3)]
+            extra += [dr.select(hit, nrm[i], zero) for i in range(3)]
+            if buf is not None:  # the samples of pixels two threads add into the film
+                block = self.layout.block
+                lo = pixel * spp
+                hi = lo + (spp - 1)
+                across = (lo // block) != (hi // block)
+                at = (hi // block - 1) * spp + j
+                rgb = mi.unpolarized_spectrum(L)
+                keep = across & mi.Bool(active)
+                for target, v in zip(buf, (rgb[0], rgb[1], rgb[2], dr.select(valid, 1.0, 0.0))):
+                    dr.scatter(target, v, at, keep)
+                self.straddle = buf
+            extra = list(aovs) + extra
+            if _power_of_two(FILM_BASE_CHANNELS + len(extra)):
+                extra.append(mi.Float(0.0))
+            return L, valid, extra
+
+    _PRIMARY_CLASSES[mi.variant()] = PrimaryAovIntegrator
+    return PrimaryAovIntegrator

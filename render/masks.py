@@ -1,5 +1,10 @@
 """Per-pixel masks and geometry AOVs from primary rays, and the difference mask of a pair.
 
+What the masks *are* is defined here. Stimulus images in the JIT variants get them from their
+own render (the ``primaryaov`` integrator traces these very rays inside ``mi.render``, to the
+same bits: :mod:`render.integrator`); this second pass serves scalar variants, scenes rendered
+with another integrator, and the tests, as the reference.
+
 The tear mask is the fraction of a pixel in which a camera ray's *first* hit is a tear shape:
 ``n x n`` stratified sub-pixel positions per pixel (cell centres, no randomness), each traced
 with ``sensor.sample_ray`` + ``scene.ray_intersect``, one cell of every pixel at a time (so the
@@ -32,6 +37,16 @@ class PrimaryAovs:
 def _film_size(sensor) -> tuple[int, int]:
     size = sensor.film().crop_size()
     return int(size[0]), int(size[1])
+
+
+def cell_positions(width: int, height: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The film x of cell column ``c`` of pixel column ``x`` at ``[x * n + c]`` (``width * n``
+    float32), and the film y likewise (``height * n``): the positions :func:`_positions`
+    traces, for the ``primaryaov`` integrator to gather (:mod:`render.integrator`)."""
+    cells = (np.arange(n) % n + 0.5) / n
+    xs = (np.arange(width)[:, None] + cells[None, :]) / width
+    ys = (np.arange(height)[:, None] + cells[None, :]) / height
+    return xs.ravel().astype(np.float32), ys.ravel().astype(np.float32)
 
 
 def _positions(width: int, height: int, n: int, k: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -60,8 +60,9 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attribut
                 f"attribute {key!r}: expected ({len(vertices)},) or ({len(vertices)}, 3) values, "
                 f"got {values.shape}"
             )
-        values = np.ascontiguousarray(values).ravel()
-        mesh.add_attribute(key, channels, values.tolist() if _scalar() else mi.Float(values))
+        # Mesh.add_attribute takes a std::vector: a list converts about 5x faster than an array
+        # (which nanobind reads element by element), to the same float32 values.
+        mesh.add_attribute(key, channels, np.ascontiguousarray(values).ravel().tolist())
     set_geometry(mesh, vertices, faces, normals, uv)
     return mesh
 

@@ -12,6 +12,14 @@ index) alone, so a path that never meets the tear (nor its wetness) computes the
 in both images, bit for bit. The difference mask says where that does not hold. The
 without-tear image does not depend on the tears, so one may serve several pairs.
 
+Masks and AOVs from the render. In the JIT variants every stimulus image is rendered through
+the ``primaryaov`` integrator (:mod:`render.integrator`), which traces the tear mask's cells
+and the pixel-centre ray for depth and normals inside the same ``mi.render`` (the rays
+:mod:`render.masks` traced in a second pass, to the same bits) and records the samples of the
+pixels whose film sums would depend on thread timing, which :func:`render_loaded` then settles
+(:mod:`render.film`): an image's bits depend on its scene alone. Scalar variants trace the
+masks in a second pass (:func:`render.masks.primary_aovs`).
+
 Variance. With ``render.variance`` the integrator is wrapped in ``rgbmoment``
 (:mod:`render.integrator`), which adds each pixel's first and second moments of its RGB samples
 to the film without changing a bit of the image; :attr:`Image.variance` is then the per-sample
@@ -29,12 +37,12 @@ import numpy as np
 
 from fxgen.errors import InputError
 from fxgen.spec.scene import MASK_SUBPIXELS
-from render.masks import difference_mask, primary_aovs, tear_shapes_of
-from render.scene import build_shapes, load_scene, scene_dict, shape_specs
+from render.masks import difference_mask
+from render.scene import build_shapes, scene_dict, shape_specs
 from render.variants import use_variant
 
 __all__ = ["Image", "Pair", "Renderer", "per_sample_variance", "render_estimate",
-           "render_image"]
+           "render_image", "render_loaded"]
 
 log = logging.getLogger(__name__)
 
@@ -54,10 +62,13 @@ class Image:
     tear_mask : (h, w) float32 or None
         Fraction of each pixel where a tear is seen directly (with-tear images).
     seconds : float
-        Time spent in ``mi.render``.
+        Time spent in ``mi.render`` (and reading its image back).
     variance : (h, w, 3) float32 or None
         With ``render.variance``: the per-sample variance of each pixel's linear R, G, B
         radiance samples (see :func:`per_sample_variance`); None otherwise.
+    aov_seconds : float
+        Time spent after ``mi.render`` on the masks and AOVs (reading the film's sums,
+        settling cut pixels; in scalar variants the second tracing pass).
     """
 
     pixels: np.ndarray
@@ -66,6 +77,7 @@ class Image:
     tear_mask: np.ndarray | None
     seconds: float
     variance: np.ndarray | None = None
+    aov_seconds: float = 0.0
 
     @property
     def nonfinite(self) -> int:
@@ -97,22 +109,86 @@ def render_image(scene, settings) -> tuple[np.ndarray, float]:
 def render_estimate(scene, settings) -> tuple[np.ndarray, np.ndarray | None, float]:
     """Like :func:`render_image`: (raw (h, w, 4) float32 RGBA, the per-sample variance
     (h, w, 3) float32 where the scene's integrator is ``rgbmoment``, else None, seconds)."""
+    pixels, variance, seconds, _ = _render(scene, settings)
+    return pixels, variance, seconds
+
+
+def _aov_channels(scene) -> list[str]:
+    """The AOV names of ``scene``'s integrator, in film order (after R, G, B, A)."""
+    integrator = scene.integrator()
+    return list(integrator.aov_names()) if hasattr(integrator, "aov_names") else []
+
+
+def _render(scene, settings):
+    """``mi.render`` at the settings' spp and seed: (RGBA, variance or None, seconds, the
+    developed film (h, w, 4 + AOVs) float32 with its cut pixels settled)."""
     import mitsuba as mi
 
-    from render.integrator import MOMENT_AOVS
+    from render import film
+    from render.integrator import MOMENT_AOVS, PRIMARY_AOVS
 
+    integrator = scene.integrator()
+    if hasattr(integrator, "prepare"):  # primaryaov: its buffers, before the render
+        integrator.prepare(scene, settings.spp)
     start = _time.perf_counter()
     img = mi.render(scene, spp=settings.spp, seed=settings.seed)
     arr = np.array(img, dtype=np.float32)
     seconds = _time.perf_counter() - start
-    if arr.shape[-1] == 4:
-        return arr, None, seconds
-    if arr.shape[-1] != 4 + len(MOMENT_AOVS):
-        raise RuntimeError(f"expected RGBA or RGBA + {', '.join(MOMENT_AOVS)}, got "
+    names = _aov_channels(scene)
+    if arr.shape[-1] != 4 + len(names):
+        raise RuntimeError(f"expected RGBA + {len(names)} AOVs ({', '.join(names)}), got "
                            f"{arr.shape[-1]} channels")
-    n = len(MOMENT_AOVS) // 2
-    m1, m2 = arr[..., 4:4 + n], arr[..., 4 + n:]
-    return np.ascontiguousarray(arr[..., :4]), per_sample_variance(m1, m2), seconds
+    moments = [f"nested.{n}" if f"nested.{n}" in names else n for n in MOMENT_AOVS]
+    at = 4 + names.index(moments[0]) if moments[0] in names else None
+    if PRIMARY_AOVS[0] in names and getattr(integrator, "straddle", None) is not None:
+        samples = np.stack([np.array(b, np.float32) for b in integrator.straddle], axis=-1)
+        film.settle(arr, samples, integrator.layout, moments_at=at)
+    variance = None
+    if at is not None:
+        n = len(MOMENT_AOVS) // 2
+        variance = per_sample_variance(arr[..., at:at + n], arr[..., at + n:at + 2 * n])
+    return np.ascontiguousarray(arr[..., :4]), variance, seconds, arr
+
+
+def render_loaded(scene, settings, *, with_tear: bool) -> Image:
+    """One stimulus image of a loaded scene: its pixels and variance (:func:`render_estimate`),
+    and its tear mask (with-tear images), depth and normals: from the render's own AOVs where
+    its integrator is ``primaryaov``, else by a second tracing pass
+    (:func:`render.masks.primary_aovs`)."""
+    from render.integrator import PRIMARY_AOVS
+
+    pixels, variance, seconds, _ = _render(scene, settings)
+    start = _time.perf_counter()
+    names = _aov_channels(scene)
+    if PRIMARY_AOVS[0] not in names:
+        from render.masks import primary_aovs, tear_shapes_of
+
+        aovs = primary_aovs(scene, tear_shapes_of(scene) if with_tear else [],
+                            subpixels=MASK_SUBPIXELS if with_tear else 1)
+        return Image(pixels, aovs.depth, aovs.normal, aovs.tear_mask if with_tear else None,
+                     seconds, variance, _time.perf_counter() - start)
+    # The film's raw sums: R, G, B, A, the weight, then the AOVs. Each primary AOV is written
+    # by one sample of its pixel (or is a whole count): its sum is the value itself.
+    raw = np.array(scene.sensors()[0].film().bitmap(raw=True), dtype=np.float32)
+    k = 5 + names.index(PRIMARY_AOVS[0])
+    h, w = raw.shape[:2]
+    cells = raw[..., k]
+    hit = raw[..., k + 1].reshape(-1) > 0.0
+    point = raw[..., k + 2:k + 5].reshape(-1, 3).astype(np.float64)
+    normal = raw[..., k + 5:k + 8].reshape(-1, 3).astype(np.float64)
+    mask = None
+    if with_tear:
+        n = scene.integrator().subpixels
+        mask = (cells.astype(np.float64) / (n * n)).astype(np.float32)
+    from render.masks import _camera
+
+    origin, forward = _camera(scene.sensors()[0])
+    hit_point = np.where(hit[:, None], point, 0.0)
+    depth = np.where(hit, (hit_point - origin) @ forward, 0.0)
+    normal = np.where(hit[:, None], normal, 0.0)
+    return Image(pixels, depth.reshape(h, w).astype(np.float32),
+                 normal.reshape(h, w, 3).astype(np.float32), mask, seconds, variance,
+                 _time.perf_counter() - start)
 
 
 def per_sample_variance(m1: np.ndarray, m2: np.ndarray) -> np.ndarray:
@@ -184,29 +260,36 @@ class Renderer:
 
         return hair_specs(frame.face)
 
-    def scene_dict(self, frame, *, with_tear: bool = True, moments: bool | None = None) -> dict:
+    def scene_dict(self, frame, *, with_tear: bool = True, moments: bool | None = None,
+                   aovs: bool = False) -> dict:
         """The Mitsuba scene dict of one image (meshes built through the mesh adapter, hair
         curves through :mod:`render.hair`); ``moments`` (default: ``render.variance``) wraps
-        the integrator for the variance image."""
+        the integrator for the variance image, ``aovs`` (in JIT variants) in ``primaryaov`` for
+        the mask, depth and normals from the render (see the module text)."""
         from render.hair import build_hair_shapes
 
         shapes = build_shapes(self.shape_specs(frame, with_tear=with_tear))
         shapes.update(build_hair_shapes(self.hair_specs(frame)))
         moments = self.settings.variance if moments is None else bool(moments)
         return scene_dict(self.stim.camera, self.stim.lights, self.settings, shapes,
-                          moments=moments)
+                          moments=moments, aovs=aovs and not self.scalar)
+
+    @property
+    def scalar(self) -> bool:
+        """Whether the chosen variant is a scalar one (masks by a second pass there)."""
+        return self.choice.variant.startswith("scalar")
 
     def render(self, frame, *, with_tear: bool) -> Image:
-        """One image of ``frame``: with its tears (and their mask) or without (and with its
-        variance where ``render.variance`` is on)."""
-        scene = load_scene(self.scene_dict(frame, with_tear=with_tear))
-        pixels, variance, seconds = render_estimate(scene, self.settings)
-        if with_tear:
-            aovs = primary_aovs(scene, tear_shapes_of(scene), subpixels=MASK_SUBPIXELS)
-        else:
-            aovs = primary_aovs(scene, [], subpixels=1)
-        return Image(pixels, aovs.depth, aovs.normal, aovs.tear_mask if with_tear else None,
-                     seconds, variance)
+        """One image of ``frame`` from a freshly loaded scene: with its tears (and their mask)
+        or without (and with its variance where ``render.variance`` is on). The same bits as
+        the image of a scene brought to ``frame`` in place (:mod:`render.live`)."""
+        from render.live import LiveScene
+
+        live = LiveScene(self, frame, with_tear)
+        try:
+            return live.render()
+        finally:
+            live.close()
 
     def pair(self, frame, without_tear: Image | None = None) -> Pair:
         """The pair at ``frame``: the with-tear image, the without-tear one (rendered unless

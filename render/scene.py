@@ -237,18 +237,33 @@ def build_shapes(specs) -> dict:
     }
 
 
+def primary_dict(nested: dict) -> dict:
+    """``nested`` (an integrator dict) wrapped in ``primaryaov``
+    (:func:`render.integrator._primary_class`): the same image, plus the tear mask's cells and
+    the pixel-centre depth and normals as AOVs, from the same render (JIT variants only)."""
+    from fxgen.spec.scene import MASK_SUBPIXELS
+    from render.integrator import PRIMARY_NAME
+
+    return {"type": PRIMARY_NAME, "nested": nested, "subpixels": MASK_SUBPIXELS}
+
+
 def scene_dict(camera: CameraPreset, rig: LightRig, settings: RenderSettings, shapes: dict,
-               *, moments: bool = False) -> dict:
+               *, moments: bool = False, aovs: bool = False) -> dict:
     """The whole scene dict: integrator, sensor, emitters and the given shapes.
 
-    ``moments`` wraps the integrator in :func:`moment_dict` (for the variance image); the
-    default leaves it as the settings name it, as exported scenes need (the ``mitsuba``
-    command line knows no fxgen integrator).
+    ``moments`` wraps the integrator in :func:`moment_dict` (for the variance image), ``aovs``
+    that in :func:`primary_dict` (masks, depth and normals from the render); the default
+    leaves it as the settings name it, as exported scenes need (the ``mitsuba`` command line
+    knows no fxgen integrator).
     """
     integrator = integrator_dict(settings)
+    if moments:
+        integrator = moment_dict(integrator)
+    if aovs:
+        integrator = primary_dict(integrator)
     scene = {
         "type": "scene",
-        "integrator": moment_dict(integrator) if moments else integrator,
+        "integrator": integrator,
         "sensor": sensor_dict(camera, settings),
     }
     scene.update(light_dicts(rig))

@@ -358,7 +358,10 @@ def caruncle_density(face: Face) -> np.ndarray | None:
     rest = face.rest_face
     if rest.source != "ict" or any(n not in rest.landmarks for n in BROW_LANDMARKS):
         return None
-    return rest.memo(("caruncle_density",), lambda: _frozen(_caruncle(rest)))
+    from fxgen.face.cache import stored  # a second per face: kept across runs too
+
+    return rest.memo(("caruncle_density",), lambda: stored(
+        rest, "caruncle_density", [], lambda: _frozen(_caruncle(rest))))
 
 
 def _caruncle(face: Face) -> np.ndarray:

@@ -185,7 +185,10 @@ def hair_layout(face, groups=None, *, seed: int | None = None) -> HairLayout:
         s = rest.params.get("seed") if hasattr(rest, "params") else None
         seed = int(s) if isinstance(s, (int, np.integer)) else 0
     key = ("hair_layout", HAIR_VERSION, tuple(groups), int(seed))
-    return rest.memo(key, lambda: _build_layout(rest, tuple(groups), int(seed)))
+    from fxgen.face.cache import stored  # seconds per face: kept across runs too
+
+    return rest.memo(key, lambda: stored(rest, "hair_layout", list(key[1:]),
+                                         lambda: _build_layout(rest, tuple(groups), int(seed))))
 
 
 def strands_at(face, groups=None, *, seed: int | None = None) -> Strands:
