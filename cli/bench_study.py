@@ -2,7 +2,9 @@
 
 Runs the example study ``scenes/studies/tears_closeup.toml`` (2 faces x 2 expressions x 2 tears
 x 2 times: 16 pairs, 22 distinct images) at its own settings (384 x 384, 36 spp) and at
-128 x 128, 9 spp (``--quick``: 96 x 96 at 9 spp and 64 x 64 at 4 spp), each in a fresh process
+128 x 128, 9 spp in this process, and at its own settings on 1 and 2 local workers and on a
+Dask LocalCluster of 2 (``--quick``: 96 x 96 at 9 spp and 64 x 64 at 4 spp, and 96 x 96 on 2
+local workers), each in a fresh process
 (no face or scene kept from the one before; drjit's kernel cache and fxgen's face caches on
 disk are as they are), and reports per configuration the images, the wall time, Mitsuba's
 render time (the time inside ``mi.render``, kernel compilation included and shown apart), its
@@ -28,9 +30,15 @@ from pathlib import Path
 from outputs.results import write_json, write_text
 
 SPEC = "tears_closeup.toml"
-#: (label, resolution or None for the study's own, spp or None).
-CONFIGS = (("study's own (384x384, 36 spp)", None, None), ("128x128, 9 spp", (128, 128), 9))
-QUICK_CONFIGS = (("96x96, 9 spp", (96, 96), 9), ("64x64, 4 spp", (64, 64), 4))
+#: (label, resolution or None for the study's own, spp or None, where: None in the process,
+#: N for ``workers=N``, ``"dask:N"`` for a Dask LocalCluster of N workers started beforehand).
+CONFIGS = (("study's own (384x384, 36 spp)", None, None, None),
+           ("128x128, 9 spp", (128, 128), 9, None),
+           ("study's own, 1 local worker", None, None, 1),
+           ("study's own, 2 local workers", None, None, 2),
+           ("study's own, Dask LocalCluster of 2", None, None, "dask:2"))
+QUICK_CONFIGS = (("96x96, 9 spp", (96, 96), 9, None), ("64x64, 4 spp", (64, 64), 4, None),
+                 ("96x96, 9 spp, 2 local workers", (96, 96), 9, 2))
 
 #: Stage -> the functions whose (exclusive) time it is: ``module:attribute[.attribute]``. A
 #: function bound under another name elsewhere (``from m import f``) is wrapped there too.
@@ -169,13 +177,47 @@ def _child(config: dict) -> dict:
 
     derived = cache_dir() / "derived"
     before = len(list(derived.glob("*.npz"))) if derived.is_dir() else 0
-    with tempfile.TemporaryDirectory(prefix="fxgen-bench-study-") as tmp:
-        start = time.perf_counter()
-        info = run_study(scenes_dir() / "studies" / SPEC, Path(tmp) / "out", overrides=overrides)
-        wall = time.perf_counter() - start
+    where = config.get("where")
+    kwargs, cluster, workers = {}, None, 1
+    if isinstance(where, int):
+        kwargs["workers"] = workers = where
+    elif isinstance(where, str) and where.startswith("dask:"):
+        from distributed import LocalCluster
+
+        workers = int(where.split(":")[1])
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        kwargs["scheduler"] = cluster.scheduler_address
+    try:
+        with tempfile.TemporaryDirectory(prefix="fxgen-bench-study-") as tmp:
+            start = time.perf_counter()
+            info = run_study(scenes_dir() / "studies" / SPEC, Path(tmp) / "out",
+                             overrides=overrides, **kwargs)
+            wall = time.perf_counter() - start
+            run = json.loads((Path(tmp) / "out" / "run.json").read_text())
+    finally:
+        if cluster is not None:
+            cluster.close()
     after = len(list(derived.glob("*.npz"))) if derived.is_dir() else 0
+    seconds = probe.seconds
+    if "worker_stages_s" in run:  # the workers' own stage times (they ran the renders)
+        ws = run["worker_stages_s"]
+        seconds = {s: 0.0 for s in probe.seconds}
+        seconds["Mitsuba render"] = ws.get("render", 0.0)
+        seconds["scene load (mi.load_dict)"] = ws.get("scene_load", 0.0)
+        seconds["scene update (params.update, BVH)"] = ws.get("scene_update", 0.0)
+        seconds["scene upload"] = ws.get("scene_upload", 0.0)
+        seconds["frame geometry"] = ws.get("frame", 0.0)
+        seconds["tear check"] = ws.get("check", 0.0)
+        seconds["face"] = ws.get("face", 0.0)
+        seconds["AOV readout"] = ws.get("aovs", 0.0)
+        for k, v in probe.seconds.items():  # this process: writing, metrics, records
+            if k in ("write images", "pair metrics", "records",
+                     "summary (manifests, exports, gallery)", "probe overhead"):
+                seconds[k] = v
     return {"config": config["label"], "images": info["images"], "pairs": info["pairs"],
-            "wall_s": wall, "stages_s": probe.seconds, "calls": probe.calls,
+            "workers": workers, "where": info.get("rendered_on", "this process"),
+            "wall_s": wall, "stages_s": seconds, "calls": probe.calls,
             "compile_s": probe.compile_s, "kernels_compiled": probe.kernels_compiled,
             "scene_loads": info.get("scene_loads"), "scene_updates": info.get("scene_updates"),
             "derived_cache_files_before": before, "derived_cache_files_written": after - before,
@@ -191,8 +233,8 @@ def study_bench(out_dir: Path, quick: bool = False, *, tag: str = "") -> dict:
     choice = use_variant("auto")
     root = Path(__file__).resolve().parents[1]  # this checkout, whatever is installed
     rows = []
-    for label, res, spp in (QUICK_CONFIGS if quick else CONFIGS):
-        config = {"label": label, "resolution": res, "spp": spp}
+    for label, res, spp, where in (QUICK_CONFIGS if quick else CONFIGS):
+        config = {"label": label, "resolution": res, "spp": spp, "where": where}
         env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
         code = ("import json, sys; from cli.bench_study import _child; "
                 f"print('FXGEN-BENCH ' + json.dumps(_child(json.loads({json.dumps(json.dumps(config))}))))")
@@ -212,9 +254,11 @@ def study_bench(out_dir: Path, quick: bool = False, *, tag: str = "") -> dict:
 def _row(r: dict) -> dict:
     stages = dict(r["stages_s"])
     render = stages.pop("Mitsuba render")
-    other = r["wall_s"] - render - sum(stages.values())
-    harness = r["wall_s"] - render - stages.get("probe overhead", 0.0)
-    return {**r, "render_s": render, "render_share_pct": 100.0 * render / r["wall_s"],
+    n = max(1, int(r.get("workers", 1)))
+    # With N workers the time available is N x wall (the workers render side by side).
+    other = r["wall_s"] * n - render - sum(stages.values())
+    harness = r["wall_s"] * n - render - stages.get("probe overhead", 0.0)
+    return {**r, "render_s": render, "render_share_pct": 100.0 * render / (r["wall_s"] * n),
             "images_per_min": 60.0 * r["images"] / r["wall_s"], "harness_s": harness,
             "harness_stages_s": {**{k: v for k, v in stages.items() if v > 0.0005},
                                  "other": other}}
@@ -263,16 +307,21 @@ def _report(data: dict, out_dir: Path, tag: str = "") -> tuple[Path, Path]:
         f"{m['cpus']} cores ({m['processor']}), Mitsuba {m['mitsuba']}, drjit {m['drjit']}; "
         f"code {data['code']}.", "",
         "Each configuration runs in a fresh process. *mi.render* is the time inside Mitsuba's "
-        "render call (kernel compilation included, shown apart); *share* is it over the wall "
-        "time; the harness is everything else, by stage (exclusive seconds of the functions "
-        "doing each stage's work; *other* is what none of them covers).", "",
+        "render call (kernel compilation included, shown apart where measured: not inside "
+        "workers); *share* is it over the wall time (with N workers, over N x the wall time: "
+        "each worker's time in Mitsuba); the harness is everything else, by stage (exclusive "
+        "seconds of the functions doing each stage's work; *other* is what none of them "
+        "covers). Worker runs count their start (spawning, imports) in the wall time; the Dask "
+        "LocalCluster is started before the clock starts, as a running cluster would be.", "",
         "| configuration | images | wall s | mi.render s | of which compile s | render share "
         "| images / min | harness s | scene loads / updates |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in data["rows"]:
+        here = r.get("where", "this process") == "this process"
+        compiled = (f"{r['compile_s']:.1f} ({r['kernels_compiled']} kernels)" if here else "-")
         lines.append(f"| {r['config']} | {r['images']} | {r['wall_s']:.1f} | {r['render_s']:.1f} "
-                     f"| {r['compile_s']:.1f} ({r['kernels_compiled']} kernels) "
+                     f"| {compiled} "
                      f"| {r['render_share_pct']:.1f} % | {r['images_per_min']:.1f} "
                      f"| {r['harness_s']:.1f} | {r['scene_loads'] or '-'} / "
                      f"{r['scene_updates'] if r['scene_updates'] is not None else '-'} |")

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fxgen.errors import Interrupted
+from fxgen.errors import InputError, Interrupted
 from fxgen.fileio import staged_dir
 from fxgen.frames import FrameSource, build_face
 from fxgen.spec import stable_hash
@@ -124,12 +124,13 @@ class FaceCache:
 # -- images of stimuli ------------------------------------------------------------------------
 
 
-def _header(stim, renderer, image_id: str, time: float, with_tear: bool, nonfinite: int) -> dict:
+def _header(stim, renderer, image_id: str, time: float, with_tear: bool, nonfinite: int,
+            variant: str | None = None) -> dict:
     settings = stim.settings
     header = {
         "fxgen_spec": json.dumps(stim.image_key(time, with_tear), sort_keys=True),
         **versions(),
-        "variant": renderer.choice.variant,
+        "variant": variant or renderer.choice.variant,
         "seed": str(settings.seed),
         "spp": str(settings.spp),
         "image_id": image_id,
@@ -175,8 +176,14 @@ def _write_with_variance(stage: Path, stem: str, img: Image, renderer, header: d
 
 
 def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool,
-           diff_mask=None) -> tuple[dict, np.ndarray]:
-    """Write one image into ``stage``: its manifest row and its display image's code values."""
+           diff_mask=None, *, config: dict | None = None) -> tuple[dict, np.ndarray]:
+    """Write one image into ``stage``: its manifest row and its display image's code values.
+    ``config`` (:func:`cli.workers.render_config`, default this process's) is what rendered it:
+    its variant, Dr.Jit threads and CPU go into the row."""
+    if config is None:
+        from cli.workers import render_config
+
+        config = render_config()
     image_id = stim.image_id(time, with_tear)
     label = stim.image_label(time, with_tear)
     channels = {"depth.Z": img.depth, "normal.X": img.normal[..., 0],
@@ -188,10 +195,13 @@ def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool
     nonfinite = img.nonfinite
     if nonfinite:
         log.warning("%s: %d pixels were NaN/inf (written as 0)", label, nonfinite)
+    if img.dropped_samples:
+        log.info("%s: %d NaN/inf samples dropped", label, img.dropped_samples)
     s = stim.settings
     rgba = img.rgba
     written = _write_with_variance(stage, image_stem(label, image_id), img, renderer,
-                                   _header(stim, renderer, image_id, time, with_tear, nonfinite),
+                                   _header(stim, renderer, image_id, time, with_tear, nonfinite,
+                                           config["variant"]),
                                    channels)
     files = {"png": written.png, "exr": written.exr,
              "png_sha256": written.png_sha256, "exr_sha256": written.exr_sha256}
@@ -202,9 +212,10 @@ def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool
         "image_id": image_id, "label": label, "tear": "with" if with_tear else "without",
         "time": float(time), **files,
         "spp": s.spp, "seed": s.seed, "resolution": "x".join(str(v) for v in s.resolution),
-        "integrator": s.integrator, "variant": renderer.choice.variant,
+        "integrator": s.integrator, "variant": config["variant"],
+        "threads": config["threads"], "cpu": config["cpu"],
         "render_seconds": round(img.seconds, 3), "mean_luminance": float(luminance(rgba).mean()),
-        "nonfinite_pixels": nonfinite,
+        "nonfinite_pixels": nonfinite, "dropped_samples": img.dropped_samples,
     }, written.display
 
 
@@ -224,7 +235,46 @@ def _display(stim, img: Image) -> np.ndarray:
                                      exposure_ev=s.exposure_ev, bits=s.png_bits)
 
 
-def _without_images(works, keeper, stage: Path, written: dict, stages: Stages) -> dict:
+def _put_without(stage: Path, stim, renderer, t: float, img: Image, written: dict,
+                 levels: dict | None = None, config: dict | None = None) -> np.ndarray:
+    """Write the without-tear image ``img`` of ``stim`` at ``t`` into ``stage`` unless
+    ``written`` (image id -> manifest row) has it; its display codes."""
+    image_id = stim.image_id(t, False)
+    if image_id in written:
+        return _display(stim, img)
+    written[image_id], display = _write(stage, stim, renderer, img, t, False, config=config)
+    if levels is not None:
+        _levels(written[image_id], stim, levels)
+    return display
+
+
+def _put_pair(stage: Path, stim, renderer, t: float, img_w: Image, without: dict,
+              written: dict, stages: Stages, levels: dict | None = None,
+              config: dict | None = None, ppd: float | None = None) -> dict:
+    """Write the with-tear image ``img_w`` of ``stim`` at ``t`` (unless ``written`` has it)
+    with its difference mask against its partner in ``without`` (image id -> (Image, display
+    codes)); the pair's row."""
+    with_id, without_id = stim.image_id(t, True), stim.image_id(t, False)
+    img_o, display_o = without[without_id]
+    with stages.timer("metrics"):
+        diff = difference_mask(img_w.pixels, img_o.pixels)
+    with stages.timer("write"):
+        if with_id in written:  # written already (by another pair, or an earlier run)
+            display_w = _display(stim, img_w)
+        else:
+            written[with_id], display_w = _write(stage, stim, renderer, img_w, t, True, diff,
+                                                 config=config)
+            if levels is not None:
+                _levels(written[with_id], stim, levels)
+    with stages.timer("metrics"):
+        metrics = pair_metrics(img_w.rgba, img_o.rgba, img_w.tear_mask, diff, display_w,
+                               display_o, bits=stim.settings.png_bits, ppd=ppd)
+    return {"pair_id": stim.pair_id(t), "stimulus_id": stim.id, "time": float(t),
+            "with_image": with_id, "without_image": without_id, **metrics}
+
+
+def _without_images(works, keeper, stage: Path, written: dict, stages: Stages,
+                    config: dict | None = None) -> dict:
     """Every without-tear image the pairs of ``works`` need, rendered once each, in order:
     ``{image id: (Image, display codes)}``. Those not in ``written`` (image id -> manifest
     row) are written into ``stage`` and added to it.
@@ -243,18 +293,14 @@ def _without_images(works, keeper, stage: Path, written: dict, stages: Stages) -
                 frame = w.source.at(t, tears=False)
             img = keeper.image(w.renderer, frame, with_tear=False)
             with stages.timer("write"):
-                if image_id in written:
-                    display = _display(w.stim, img)
-                else:
-                    written[image_id], display = _write(stage, w.stim, w.renderer, img, t, False)
-                    if w.levels is not None:
-                        _levels(written[image_id], w.stim, w.levels)
+                display = _put_without(stage, w.stim, w.renderer, t, img, written, w.levels,
+                                       config)
             out[image_id] = (img, display)
     return out
 
 
 def _with_images(w: _Work, keeper, stage: Path, written: dict, without: dict | None,
-                 stages: Stages, on_image=None) -> list[dict]:
+                 stages: Stages, on_image=None, config: dict | None = None) -> list[dict]:
     """``w``'s with-tear image at each of its times, written into ``stage`` unless
     ``written`` has it; with ``without`` (see :func:`_without_images`) its pair rows."""
     pairs = []
@@ -269,28 +315,14 @@ def _with_images(w: _Work, keeper, stage: Path, written: dict, without: dict | N
             if with_id not in written:
                 img_w = keeper.image(w.renderer, frame, with_tear=True)
                 with stages.timer("write"):
-                    written[with_id], _ = _write(stage, stim, w.renderer, img_w, t, True)
+                    written[with_id], _ = _write(stage, stim, w.renderer, img_w, t, True,
+                                                 config=config)
             if on_image:
                 on_image()
             continue
         img_w = keeper.image(w.renderer, frame, with_tear=True)
-        img_o, display_o = without[stim.image_id(t, False)]
-        with stages.timer("metrics"):
-            diff = difference_mask(img_w.pixels, img_o.pixels)
-        with stages.timer("write"):
-            if with_id in written:  # written already (by another pair, or an earlier run)
-                display_w = _display(stim, img_w)
-            else:
-                written[with_id], display_w = _write(stage, stim, w.renderer, img_w, t, True,
-                                                     diff)
-                if w.levels is not None:
-                    _levels(written[with_id], stim, w.levels)
-        with stages.timer("metrics"):
-            metrics = pair_metrics(img_w.rgba, img_o.rgba, img_w.tear_mask, diff, display_w,
-                                   display_o, bits=stim.settings.png_bits)
-        pairs.append({"pair_id": stim.pair_id(t), "stimulus_id": stim.id, "time": float(t),
-                      "with_image": with_id, "without_image": stim.image_id(t, False),
-                      **metrics})
+        pairs.append(_put_pair(stage, stim, w.renderer, t, img_w, without, written, stages,
+                               w.levels, config))
         if on_image:
             on_image()
     return pairs
@@ -375,7 +407,8 @@ def render_stimulus(stim, out_dir, *, pair: bool = True, face=None, variant: str
 
 def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
               replace: bool = False, variant: str | None = None, what: str = "study folder",
-              scenes: str = "inplace") -> dict:
+              scenes: str = "inplace", workers: int | None = None, scheduler: str | None = None,
+              progress=None) -> dict:
     """Render a study into ``out_dir`` (default ``results/<name>``); ``run.json``'s data.
 
     Every stimulus is validated before any is rendered; the folder is checked and claimed;
@@ -384,19 +417,31 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
     ``overrides`` are merged into every stimulus (``{"render": {"spp": 16}}``); ``face`` (for
     tests and scripts) replaces every stimulus's face.
 
-    Order. The stimuli of one face (consecutive in the study's grid) are rendered together:
-    first every without-tear image they need, then their with-tear images, stimuli with the
-    same tears one after another, so that one loaded scene serves each run of images
+    Where. In this process by default; ``workers`` local worker processes or the Dask
+    cluster at ``scheduler`` (:mod:`cli.workers`): stimuli that share without-tear images are
+    one task, rendered in one worker. This process writes every file.
+
+    Order. In this process the stimuli of one face are rendered together: first every
+    without-tear image they need, then their with-tear images, stimuli with the same tears one
+    after another, so that one loaded scene serves each run of images
     (:class:`render.live.SceneKeeper`; ``scenes="fresh"`` loads a scene for every image, to
     the same bits). A stimulus is recorded as soon as its with-tear images are written. The
     manifests list images and pairs in the study's own order whatever the rendering order.
-    The returned data (and ``run.json``) hold the seconds spent per stage (``stages_s``).
+
+    A stimulus that fails (a tear through the skin, a renderer error) is reported in the
+    returned ``failed`` list with its error, and the others go on; when every stimulus to render
+    fails, nothing is kept and the first error is raised. ``progress(done, total)`` is called
+    as images are written. The returned data (and ``run.json``) hold the seconds spent per
+    stage (``stages_s``).
     """
+    from cli.workers import DaskPool, iter_task, make_tasks
+    from fxgen.errors import FxgenError
     from fxgen.spec.study import resolve_study
     from render.live import SceneKeeper, Stages
 
     start = _time.perf_counter()
     stages = Stages()
+    parallel = workers is not None or scheduler is not None
     with stages.timer("setup"):
         study, stimuli = resolve_study(path, overrides=overrides,
                                        face_fingerprint=face.fingerprint() if face is not None
@@ -406,14 +451,44 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
         renderers = {}
         for item in stimuli:  # the variant is chosen (and checked) before anything renders
             renderers[item.index] = Renderer(item.stimulus, variant=variant)
-        folder.claim()
-        done = folder.completed()
-    faces = FaceCache(face)
+        if parallel and face is not None:
+            raise InputError("a face given in code cannot be sent to worker processes: name "
+                             "it in the study (a mesh file or the built-in head)")
+    with ExitStack() as stack:
+        if parallel:  # before the folder is claimed: a bad address writes nothing
+            with stages.timer("workers start"):
+                pool = stack.enter_context(DaskPool(workers=workers, scheduler=scheduler,
+                                                    variant=variant))
+        with stages.timer("setup"):
+            folder.claim()
+            done = folder.completed()
+        info = _study_body(study, stimuli, folder, out, renderers, done, stages, start,
+                           pool=pool if parallel else None, face=face, scenes=scenes,
+                           variant=variant, progress=progress, iter_task=iter_task,
+                           make_tasks=make_tasks, keeper=SceneKeeper(scenes, stages))
+    if info["failed"] and not (info["rendered"] or info["reused"]):
+        first = info["failed"][0]
+        n = len(info["failed"])
+        text = (f"{first['error']}" if n == 1 else
+                f"all {n} stimuli failed; the first ({first['stimulus_id']}): {first['error']}")
+        raise (InputError if first["bad_input"] else FxgenError)(text)
+    return info
+
+
+def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, pool, face,
+                scenes, variant, progress, iter_task, make_tasks, keeper) -> dict:
+    """:func:`run_study` after the folder is claimed."""
     images: dict[str, dict] = {}
     stim_pairs: dict = {}  # stimulus index -> its pair rows (labels added)
     reused: dict = {}  # stimulus index -> its record's image ids
     counts = {"rendered": 0, "reused": 0}
-    keeper = SceneKeeper(scenes, stages)
+    failed: list[dict] = []
+    by_index = {item.index: item for item in stimuli}
+    tallies = {"loads": 0, "updates": 0}
+    configs: dict = {}
+    worker_stages = Stages()
+    # FLIP's pixels per degree: the study's viewing, where it states one.
+    ppd = study.viewing.pixels_per_degree if getattr(study, "viewing", None) else None
 
     def message():
         n = counts["rendered"] + counts["reused"]
@@ -423,8 +498,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
         return {**{k: levels[k] for k in ("face_label", "expressions", "tears")},
                 **levels.get("factors", {}), **levels.get("tear_factors", {})}
 
-    groups: list[list] = []  # consecutive stimuli of one face, still to render
-    last_face = None
+    todo = []
     for item in stimuli:
         stim = item.stimulus
         record = done.get(stim.id)
@@ -436,41 +510,82 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
             stim_pairs[item.index] = [{**p, **labels_of(item.levels)} for p in record["pairs"]]
             counts["reused"] += 1
             continue
-        face_key = stable_hash(stim.full["face"])
-        if face_key != last_face or not groups:  # without-tear images are shared within a face
-            groups.append([])
-            last_face = face_key
-        groups[-1].append(item)
+        todo.append(item)
+    tasks = make_tasks(todo, variant=variant, scenes=scenes, by_face=pool is None)
+    total = len({i for item in todo for t in item.stimulus.times
+                 for i in (item.stimulus.image_id(t, True), item.stimulus.image_id(t, False))})
+    seen: set = set()
+
+    def advance(ids):
+        seen.update(ids)
+        if progress is not None:
+            progress(len(seen), total)
+
+    def fail(job_index, error, bad_input):
+        stim = by_index[job_index].stimulus
+        failed.append({"stimulus_id": stim.id, "name": stim.name, "error": error,
+                       "bad_input": bool(bad_input)})
+        log.error("stimulus %s (%s) failed: %s", stim.id, stim.name, error)
+
+    def collect(task, parts):
+        """Write what a task's parts hold (this process is the one writer)."""
+        without: dict = {}
+        for part in parts:
+            configs[json.dumps(part.config, sort_keys=True)] = part.config
+            tallies["loads"] += part.loads
+            tallies["updates"] += part.updates
+            if part.index is None:  # the task's without-tear images
+                with staged_dir(folder.stimuli) as stage:
+                    for job in task.jobs:
+                        for t in job.stimulus.times:
+                            i = job.stimulus.image_id(t, False)
+                            if i in part.images and i not in without:
+                                with stages.timer("write"):
+                                    without[i] = (part.images[i], _put_without(
+                                        stage, job.stimulus, renderers[job.index], t,
+                                        part.images[i], images, job.levels, part.config))
+                                advance([i])
+                continue
+            item = by_index[part.index]
+            stim = item.stimulus
+            if part.error is not None:
+                fail(part.index, part.error, part.bad_input)
+                continue
+            t0 = _time.perf_counter()
+            with staged_dir(folder.stimuli) as stage:
+                pairs = [_put_pair(stage, stim, renderers[item.index], t,
+                                   part.images[stim.image_id(t, True)], without, images, stages,
+                                   item.levels, part.config, ppd) for t in stim.times]
+            with stages.timer("record"):
+                ids = sorted({p[c] for p in pairs for c in ("with_image", "without_image")})
+                folder.record({"stimulus_id": stim.id, "levels": item.levels,
+                               "images": [images[i] for i in ids], "pairs": pairs})
+            stim_pairs[item.index] = [{**p, **labels_of(item.levels)} for p in pairs]
+            counts["rendered"] += 1
+            advance([p["with_image"] for p in pairs])
+            log.info("stimulus %s written in %.1f s", stim.id, _time.perf_counter() - t0)
+        return parts
 
     with stop_on_ctrl_c(message), _abandon_on_failure(folder):
         try:
-            for group in groups:
-                works = []
-                for item in group:
-                    with stages.timer("face"):
-                        face_obj = faces.get(item.stimulus)
-                    with stages.timer("frame"):
-                        source = FrameSource.for_stimulus(item.stimulus, face_obj)
-                    works.append(_Work(item.stimulus, renderers[item.index], source, item.levels))
-                with staged_dir(folder.stimuli) as stage:
-                    without = _without_images(works, keeper, stage, images, stages)
-                order = sorted(range(len(works)), key=lambda k: _tear_set(works[k]))
-                for k in order:
-                    w, item = works[k], group[k]
-                    t0 = _time.perf_counter()
-                    with staged_dir(folder.stimuli) as stage:
-                        pairs = _with_images(w, keeper, stage, images, without, stages)
-                    with stages.timer("record"):
-                        ids = sorted({p[c] for p in pairs for c in ("with_image", "without_image")})
-                        folder.record({"stimulus_id": w.stim.id, "levels": item.levels,
-                                       "images": [images[i] for i in ids], "pairs": pairs})
-                    stim_pairs[item.index] = [{**p, **labels_of(item.levels)} for p in pairs]
-                    counts["rendered"] += 1
-                    log.info("stimulus %s rendered in %.1f s", w.stim.id,
-                             _time.perf_counter() - t0)
-                del without
+            if pool is None:
+                faces = FaceCache(face)
+                for task in tasks:
+                    collect(task, iter_task(task, keeper=keeper, faces=faces, stages=stages))
+            else:
+                for task, parts, error in pool.run(tasks):
+                    if error is not None:  # the task's worker died too often
+                        for job in task.jobs:
+                            fail(job.index, f"its worker died: {error}", False)
+                        continue
+                    collect(task, parts)
+                    if parts:
+                        for k, v in parts[-1].stages.items():
+                            worker_stages.add(k, v)
         finally:
             keeper.close()
+    if pool is None:
+        tallies = {"loads": keeper.loads, "updates": keeper.updates}
     pairs = [p for item in stimuli for p in stim_pairs.get(item.index, ())]
     for p in pairs:
         if p["tear_pixels"] == 0:
@@ -479,20 +594,107 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
                         p["pair_id"], p["face_label"], p["expressions"], p["tears"], p["time"])
     order: dict[str, None] = {}
     for item in stimuli:  # the manifest's order: the study's, however the images were rendered
+        if item.index not in stim_pairs:
+            continue  # failed
         ids = reused.get(item.index) or _image_order(item.stimulus, True)
         order.update(dict.fromkeys(ids))
     image_rows = [images[i] for i in order if i in images]
+    where = pool.where if pool is not None else "this process"
     run = {"variant": renderers[stimuli[0].index].choice.variant if stimuli else None,
-           **versions(), **counts, "scene_loads": keeper.loads, "scene_updates": keeper.updates,
+           **versions(), **counts, "failed": failed, "rendered_on": where,
+           "configurations": list(configs.values()),
+           "scene_loads": tallies["loads"], "scene_updates": tallies["updates"],
            "stages_s": stages.as_dict()}
-    with stages.timer("summary"):
-        run["seconds"] = round(_time.perf_counter() - start, 2)
-        folder.write_summary(description=study.description, spec=study.model_dump(mode="json"),
-                             images=image_rows, pairs=pairs, run=run)
+    if pool is not None:
+        run["worker_stages_s"] = worker_stages.as_dict()
+    if counts["rendered"] or counts["reused"] or not failed:
+        with stages.timer("summary"):
+            run["seconds"] = round(_time.perf_counter() - start, 2)
+            folder.write_summary(description=study.description,
+                                 spec=study.model_dump(mode="json"), images=image_rows,
+                                 pairs=pairs, run=run)
+    else:
+        folder.abandon()
     return {"study": study.name, "out": str(out), "images": len(image_rows), "pairs": len(pairs),
-            "stimuli": len(stimuli), **counts, "seconds": round(_time.perf_counter() - start, 2),
-            "scene_loads": keeper.loads, "scene_updates": keeper.updates,
+            "stimuli": len(stimuli), **counts, "failed": failed, "rendered_on": where,
+            "seconds": round(_time.perf_counter() - start, 2),
+            "scene_loads": tallies["loads"], "scene_updates": tallies["updates"],
             "stages_s": stages.as_dict()}
+
+
+#: The time model of :func:`plan_study`, from ``fxgen bench study`` and the demo study on a
+#: 2-core x86_64 machine (llvm_ad_rgb; the ICT head with brows, lashes and hair): Mitsuba's
+#: samples per second on 2 cores (0.62 M on the eye close-up, 0.29 M on the frontal demo: a
+#: rough middle), its seconds per render call besides the samples, the harness's seconds per
+#: image (geometry, scene update, writing), and the kernel compilation of a new scene layout
+#: (first run only: drjit keeps compiled kernels on disk).
+PLAN_SAMPLES_PER_S_2_CORES = 0.4e6
+PLAN_RENDER_OVERHEAD_S = 0.2
+PLAN_HARNESS_S_PER_IMAGE = 1.5
+PLAN_COMPILE_S_PER_LAYOUT = 3.0
+
+
+def plan_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
+               replace: bool = False, variant: str | None = None, what: str = "study folder",
+               workers: int | None = None) -> dict:
+    """What :func:`run_study` would do, without rendering or writing anything (``--dry-run``):
+    the stimuli, distinct images and pairs, how many are complete in the folder already, the
+    estimated time (:data:`PLAN_SAMPLES_PER_S_2_CORES` and the figures beside it, scaled by
+    this machine's cores) and where the files go."""
+    from cli.workers import local_threads, make_tasks
+    from fxgen.spec.study import resolve_study
+
+    study, stimuli = resolve_study(path, overrides=overrides,
+                                   face_fingerprint=face.fingerprint() if face is not None
+                                   else None)
+    out = Path(out_dir) if out_dir is not None else Path("results") / study.name
+    folder = StudyFolder(out, study.name, replace=replace, what=what)  # checks; writes nothing
+    for item in stimuli:
+        Renderer(item.stimulus, variant=variant)
+    if workers is not None and int(workers) < 1:
+        raise InputError(f"--workers {workers}: expected at least 1 worker process")
+    done = folder.completed() if folder.path.is_dir() else {}
+    kept, todo = set(), []
+    for item in stimuli:
+        record = done.get(item.stimulus.id)
+        if record is not None and folder.still_valid(record):
+            kept.update(r["image_id"] for r in record["images"])
+        else:
+            todo.append(item)
+    all_ids, pairs = set(), 0
+    for item in stimuli:
+        for t in item.stimulus.times:
+            all_ids.update((item.stimulus.image_id(t, True), item.stimulus.image_id(t, False)))
+            pairs += 1
+    render_s = harness_s = 0.0
+    new: set = set()
+    layouts = set()
+    cores = local_threads(1)
+    for item in todo:
+        s = item.stimulus.settings
+        per = (s.resolution[0] * s.resolution[1] * s.spp
+               / (PLAN_SAMPLES_PER_S_2_CORES * cores / 2.0) + PLAN_RENDER_OVERHEAD_S)
+        layouts.add((tuple(s.resolution), s.spp, tuple(t.label for t in item.stimulus.tears)))
+        for t in item.stimulus.times:
+            for i in (item.stimulus.image_id(t, False), item.stimulus.image_id(t, True)):
+                if i not in new:  # rendered even when kept: a pair needs its partner
+                    new.add(i)
+                    render_s += per
+                    harness_s += PLAN_HARNESS_S_PER_IMAGE
+    tasks = make_tasks(todo, by_face=workers is None)
+    spread = max(1, min(int(workers or 1), len(tasks), cores))
+    seconds = render_s + harness_s / spread + PLAN_COMPILE_S_PER_LAYOUT * len(layouts)
+    variance = any(item.stimulus.settings.variance for item in stimuli)
+    return {"study": study.name, "out": str(out), "stimuli": len(stimuli),
+            "stimuli_to_render": len(todo), "stimuli_complete": len(stimuli) - len(todo),
+            "images": len(all_ids), "pairs": pairs, "images_to_render": len(new),
+            "images_complete": len(kept & all_ids), "tasks": len(tasks),
+            "estimated_seconds": round(seconds, 1), "cores": cores,
+            "files": {"stimuli": str(out / "stimuli"),
+                      "per_image": ["EXR", "PNG"] + (["variance EXR"] if variance else []),
+                      "manifests": [str(out / "manifest.json"), str(out / "manifest.csv"),
+                                    str(out / "pairs.csv")],
+                      "exports": str(out / "exports"), "gallery": str(out / "index.html")}}
 
 
 @contextmanager

@@ -438,21 +438,108 @@ def cmd_study(args) -> int:
     from cli import jobs
 
     overrides, options = _stimulus_overrides(args)
+    what = "--out" if args.out else "study folder"
+    if args.workers is not None and args.scheduler is not None:
+        raise InputError("--workers and --scheduler: give one (local worker processes, or a "
+                         "running Dask cluster)")
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers {args.workers}: expected at least 1 worker process")
     try:
-        info = jobs.run_study(args.spec, args.out, overrides=overrides or None,
-                              replace=args.replace, what="--out" if args.out else "study folder")
+        if args.dry_run:
+            return _print_plan(jobs.plan_study(args.spec, args.out, overrides=overrides or None,
+                                               replace=args.replace, what=what,
+                                               workers=args.workers))
+        with _progress_bar(args.no_progress) as progress:
+            info = jobs.run_study(args.spec, args.out, overrides=overrides or None,
+                                  replace=args.replace, what=what, workers=args.workers,
+                                  scheduler=args.scheduler, progress=progress)
     except InputError as err:
         raise _blame(err, options) from None
-    console().print(
+    con = console()
+    con.print(
         f"study {info['study']}: {info['images']} images in {info['pairs']} pairs in {info['out']} "
         f"({info['rendered']} of {info['stimuli']} stimuli rendered, {info['reused']} reused, "
-        f"{info['seconds']:.1f} s)"
+        f"{info['seconds']:.1f} s, on {info['rendered_on']})"
     )
     out = Path(info["out"])
-    console().print(f"gallery: {out / 'index.html'}")
-    console().print(f"experiment files (PsychoPy, jsPsych): {out / 'exports'}{os.sep}")
-    console().print(f"manifests: {out / 'manifest.json'}, {out / 'pairs.csv'}")
+    con.print(f"gallery: {out / 'index.html'}")
+    con.print(f"experiment files (PsychoPy, jsPsych): {out / 'exports'}{os.sep}")
+    con.print(f"manifests: {out / 'manifest.json'}, {out / 'pairs.csv'}")
+    if info["failed"]:
+        from rich.markup import escape
+
+        err = console(stderr=True)
+        for f in info["failed"]:
+            err.print(f"[bold red]failed:[/] stimulus {f['stimulus_id']} ({escape(f['name'])}): "
+                      f"{escape(f['error'])}", markup=True)
+        err.print(f"{len(info['failed'])} of {info['stimuli']} stimuli failed; the others are "
+                  "complete (run again to retry the failed ones)")
+        return EXIT_BAD_INPUT if all(f["bad_input"] for f in info["failed"]) else EXIT_ERROR
     return 0
+
+
+def _print_plan(plan: dict) -> int:
+    con = console()
+    minutes = plan["estimated_seconds"] / 60.0
+    con.print(f"study {plan['study']}: {plan['stimuli']} stimuli, {plan['images']} distinct "
+              f"images in {plan['pairs']} pairs")
+    con.print(f"complete in {plan['out']}: {plan['stimuli_complete']} stimuli "
+              f"({plan['images_complete']} images); to render: {plan['stimuli_to_render']} "
+              f"stimuli, {plan['images_to_render']} images in {plan['tasks']} task(s)")
+    con.print(f"estimated time: {minutes:.1f} min on {plan['cores']} cores (from fxgen bench "
+              "study's figures; the first run of a new image size also compiles kernels)")
+    f = plan["files"]
+    con.print(f"files: {f['stimuli']}{os.sep} ({' + '.join(f['per_image'])} per image), "
+              f"{', '.join(f['manifests'])}, {f['exports']}{os.sep}, {f['gallery']}")
+    con.print("dry run: nothing was rendered or written")
+    return 0
+
+
+class _progress_bar:
+    """A progress bar on stderr while a study renders (images done, rate, time left): a live
+    bar on a terminal, else a line at most every :attr:`EVERY_S` seconds."""
+
+    EVERY_S = 10.0
+
+    def __init__(self, off: bool = False):
+        self.off = off
+        self.bar = None
+        self.last = 0.0
+
+    def __enter__(self):
+        import time
+
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn, TimeRemainingColumn)
+
+        self.start = time.perf_counter()
+        self.err = console(stderr=True)
+        if not self.off and self.err.is_terminal:
+            self.bar = Progress(TextColumn("images"), BarColumn(), MofNCompleteColumn(),
+                                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(),
+                                TextColumn("left"), TimeRemainingColumn(), console=self.err)
+            self.bar.__enter__()
+            self.task = self.bar.add_task("images", total=None, rate="")
+        return self
+
+    def __call__(self, done: int, total: int) -> None:
+        import time
+
+        now = time.perf_counter()
+        rate = 60.0 * done / max(now - self.start, 1e-9)
+        if self.bar is not None:
+            self.bar.update(self.task, completed=done, total=total,
+                            rate=f"{rate:.1f} images/min")
+        elif not self.off and (now - self.last >= self.EVERY_S or done == total):
+            self.last = now
+            left = (total - done) / rate * 60.0 if rate > 0 else float("nan")
+            self.err.print(f"{done}/{total} images, {rate:.1f} images/min, "
+                           f"{left / 60.0:.1f} min left")
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
+        return False
 
 
 def cmd_bench(args) -> int:
@@ -572,6 +659,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="render into a folder another study owns, removing that study's files first")
     p.add_argument("--variance", action="store_true",
                    help="also write each image's per-sample variance, <image>.variance.exr")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="render on N local worker processes (Dask LocalCluster; the cores "
+                        "shared among them)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="render on the running Dask cluster at this address (SLURM, PBS: "
+                        "dask-jobqueue)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print the images, pairs, estimated time and where files go; render "
+                        "nothing")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = add("export-scene", cmd_export_scene, "write a stimulus's scene as Mitsuba XML plus PLY meshes")
     _stimulus_args(p)

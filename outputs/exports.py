@@ -24,8 +24,11 @@ and writes one file of each kind per list, so other designs need no other writer
 
 Columns (in the CSV and JSON files and in the pages' data): ``image_file`` (from the file's
 folder), ``list_name``, ``list_order``, each factor's label and code (:data:`FACTORS`, then
-the study's ``[[vary]]`` factors, ``<name>`` and ``<name>_code``), ``image_id`` and
-``pair_ids`` (the pairs the trial stands for, ``+``-joined). Codes: ``tear_code`` is 1 with
+the study's ``[[vary]]`` factors, ``<name>`` and ``<name>_code``), with the study's
+``[viewing]`` the image's size as shown (``width_deg``, ``height_deg``: degrees of visual angle
+at the stated distance; ``width_cm``, ``height_cm``: on the screen, for a PsychoPy Image
+component in ``cm`` units), ``image_id`` and ``pair_ids`` (the pairs the trial stands for,
+``+``-joined). Codes: ``tear_code`` is 1 with
 the tear, 0 without; ``face_code`` is the face's place in the study's ``[factors] faces``
 (from 1); the other factors number their levels 1, 2, ... in sorted order (numbers by value);
 0 means the factor does not reach the image (``tears`` is ``none`` on a without-tear image;
@@ -57,11 +60,13 @@ from urllib.parse import quote
 from fxgen._version import __version__
 from fxgen.errors import InputError
 from fxgen.fileio import staged_dir
-from fxgen.spec.study import NOT_APPLICABLE, Design, counterbalance
+from fxgen.spec._base import validate
+from fxgen.spec.study import NOT_APPLICABLE, Design, Viewing, counterbalance
 from outputs.results import csv_text, write_text
 
-__all__ = ["EXPORTS_DIR", "FACTORS", "codebook", "factor_columns", "image_trials",
-           "jspsych_version", "study_trials", "two_lists", "write_exports"]
+__all__ = ["EXPORTS_DIR", "FACTORS", "SIZE_COLUMNS", "codebook", "factor_columns", "image_size",
+           "image_trials", "jspsych_version", "study_trials", "two_lists", "viewing_of",
+           "write_exports"]
 
 log = logging.getLogger(__name__)
 
@@ -96,10 +101,38 @@ _LEGACY = ("psychopy_conditions.csv", "jspsych_timeline_variables.json")
 #: File types a photograph for the realism task may have.
 PHOTO_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".gif", ".bmp")
 _LIST_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
+#: An image's size as shown, with the study's ``[viewing]``: column -> what it holds.
+SIZE_COLUMNS = {
+    "width_deg": "the image's width in degrees of visual angle, 2 atan(w / 2d)",
+    "height_deg": "the image's height in degrees of visual angle, 2 atan(h / 2d)",
+    "width_cm": "the image's width on the screen in cm (a PsychoPy Image component in 'cm' "
+                "units: size [width_cm, height_cm])",
+    "height_cm": "the image's height on the screen in cm",
+}
 
 
 
 # -- trial rows --------------------------------------------------------------------------------
+
+
+def viewing_of(viewing) -> Viewing | None:
+    """A study's ``[viewing]`` (a :class:`~fxgen.spec.study.Viewing`, its table as a dict, or
+    None) as a ``Viewing`` or None; a bad table is an :class:`InputError` naming the key."""
+    if viewing is None or isinstance(viewing, Viewing):
+        return viewing
+    return validate(Viewing, viewing, "study", "viewing")
+
+
+def image_size(row: dict, viewing) -> dict[str, float]:
+    """An image's size as shown (:meth:`fxgen.spec.study.Viewing.image_size`: ``width_deg``,
+    ``height_deg``, ``width_cm``, ``height_cm``) from its manifest row's ``resolution``
+    (``"WxH"`` pixels) and the study's ``[viewing]``."""
+    text = str(row.get("resolution", ""))
+    match = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*", text)
+    if not match:
+        raise ValueError(f"image {row.get('image_id')!r}: resolution {text!r} is not 'WxH' "
+                         "pixels, so its size as shown is unknown")
+    return viewing_of(viewing).image_size(int(match[1]), int(match[2]))
 
 
 def factor_columns(extra=()) -> tuple[tuple[str, str, str], ...]:
@@ -109,10 +142,10 @@ def factor_columns(extra=()) -> tuple[tuple[str, str, str], ...]:
 
 
 def image_trials(images: list[dict], pairs: list[dict], *, stimuli: str = "stimuli",
-                 factors=()) -> list[dict]:
+                 factors=(), viewing=None) -> list[dict]:
     """Every image once, as a trial row: its path from the study folder (``image``, e.g.
-    ``stimuli/<name>.png``), its factor levels, each with its code, its id and the ids of the
-    pairs it belongs to.
+    ``stimuli/<name>.png``), its factor levels, each with its code, with ``viewing`` its size
+    as shown (:data:`SIZE_COLUMNS`), its id and the ids of the pairs it belongs to.
 
     Parameters
     ----------
@@ -127,11 +160,15 @@ def image_trials(images: list[dict], pairs: list[dict], *, stimuli: str = "stimu
     factors : sequence of str
         The study's ``[[vary]]`` factors (columns of the image rows): a factor an image lacks
         (a tear's factor on a without-tear image) reads ``n/a``, code 0.
+    viewing : Viewing or dict, optional
+        The study's ``[viewing]``: each row gets the image's size as shown, from its
+        ``resolution`` (:func:`image_size`). None: no size columns.
     """
     clash = sorted(set(factors) & _COLUMNS)
     if clash:
         raise InputError(f"key 'vary.name': factor {clash[0]!r} is a column of the experiment "
                          "files already; choose another name")
+    viewing = viewing_of(viewing)
     pairs_of: dict[str, list[dict]] = {}
     for p in pairs:
         for key in ("with_image", "without_image"):
@@ -154,6 +191,8 @@ def image_trials(images: list[dict], pairs: list[dict], *, stimuli: str = "stimu
         for name in factors:
             value = im.get(name)
             row[name] = NOT_APPLICABLE if value is None or value == "" else str(value)
+        if viewing is not None:
+            row.update(image_size(im, viewing))
         rows.append({**row, "image_id": im["image_id"],
                      "pair_ids": "+".join(p["pair_id"] for p in members), "_face": im.get("face")})
     _add_codes(rows, factors)
@@ -223,7 +262,7 @@ def two_lists(trials: list[dict], pairs: list[dict], *, repetitions: int = 1) ->
 
 
 def study_trials(images: list[dict], pairs: list[dict], *, stimuli: str = "stimuli",
-                 design: dict | None = None, factors=()) -> list[dict]:
+                 design: dict | None = None, factors=(), viewing=None) -> list[dict]:
     """The trial rows of a study's lists, each list in its seeded order (``list_order``).
 
     ``all`` holds every image once; with the study's ``[design]`` ``lists = "latin"`` (the
@@ -231,11 +270,11 @@ def study_trials(images: list[dict], pairs: list[dict], *, stimuli: str = "stimu
     ``[design]`` table as a dict) also gives ``repetitions`` (each trial that often) and
     ``shuffle_seed``: each list's rows are in the order of a SHA-256 hash of (seed, list,
     image, repetition), the same on every machine and Python. ``factors``: the study's
-    ``[[vary]]`` factors (:func:`image_trials`).
+    ``[[vary]]`` factors; ``viewing``: its ``[viewing]`` (:func:`image_trials`).
     """
     design = {"lists": None, "repetitions": 1, "shuffle_seed": 0, **(design or {})}
     reps = int(design["repetitions"])
-    trials = image_trials(images, pairs, stimuli=stimuli, factors=factors)
+    trials = image_trials(images, pairs, stimuli=stimuli, factors=factors, viewing=viewing)
     rows = [{"list_name": "all", **t} for t in trials for _ in range(reps)]
     if design["lists"] != "all" and pairs:
         try:
@@ -296,7 +335,7 @@ def _vendored():
 
 
 def write_exports(study_folder, trials: list[dict], *, study: str, description: str = "",
-                  factors=(), photographs=(), record=None) -> list[str]:
+                  factors=(), photographs=(), record=None, viewing=None) -> list[str]:
     """Write ``<study_folder>/exports/`` (the layout in the module's docstring); the names
     written, relative to it.
 
@@ -318,12 +357,18 @@ def write_exports(study_folder, trials: list[dict], *, study: str, description: 
     record : path, optional
         Where to keep the names of the files written (JSON), so that the next run removes
         those it does not write again, and no others (a study folder's ``.fxgen/exports.json``).
+    viewing : Viewing or dict, optional
+        The study's ``[viewing]`` (the rows carry the sizes it gives, :func:`study_trials`):
+        in each timeline file, and the size columns in the codebook with the stated distance.
 
     The files are written into a staging folder and moved into place together; the files an
     earlier run recorded and this one did not write are removed (and the two files of the
     layout before lists), no others.
     """
     folder = Path(study_folder) / EXPORTS_DIR
+    viewing = viewing_of(viewing)
+    stated = {} if viewing is None else {"viewing": viewing.model_dump(mode="json",
+                                                                        exclude_none=True)}
     lists: dict[str, list[dict]] = {}
     for t in trials:
         name = str(t.get("list_name", ""))
@@ -354,12 +399,14 @@ def write_exports(study_folder, trials: list[dict], *, study: str, description: 
             files = _files(rows, EXPORTS_DIR)
             put(stage, f"psychopy_conditions_{name}.csv", csv_text(files))
             put(stage, f"jspsych_timeline_{name}.json", _json_text({
-                "study": study, "list_name": name,
+                "study": study, "list_name": name, **stated,
                 "timeline_variables": [{"stimulus": _url(f["image_file"]), **f} for f in files],
                 "preload": sorted({_url(f["image_file"]) for f in files})}))
             put(stage, f"experiment_{name}.html", _page(
                 study, description, f"experiment_{name}", "keyboard", files, list_name=name))
         book = codebook(trials, factor_columns(factors))
+        if viewing is not None:
+            book += _size_codebook(viewing)
         if distinct:
             put(stage, "norming_sadness.html", _page(
                 study, description, "norming_sadness", "rating", _files(distinct, EXPORTS_DIR)))
@@ -377,7 +424,7 @@ def write_exports(study_folder, trials: list[dict], *, study: str, description: 
                 study, description, "norming_realism", "choice", realism))
             book += codebook(realism, (SOURCE_FACTOR,))
         put(stage, "codebook.csv", csv_text(book))
-        put(stage, "README.md", _readme(study, lists, photos))
+        put(stage, "README.md", _readme(study, lists, photos, viewing))
         vendored = _vendored()
         for entry in sorted(vendored.iterdir(), key=lambda e: e.name):
             if entry.is_file():
@@ -389,6 +436,14 @@ def write_exports(study_folder, trials: list[dict], *, study: str, description: 
     if record is not None:
         write_text(record, _json_text({"files": sorted(written)}))
     return written
+
+
+def _size_codebook(viewing: Viewing) -> list[dict]:
+    """The codebook's rows for the size columns (:data:`SIZE_COLUMNS`): no codes, a note
+    stating the viewing condition."""
+    return [{"factor": column, "label_column": column, "code_column": "", "code": "",
+             "label": "", "note": f"{what}; {viewing.describe()}"}
+            for column, what in SIZE_COLUMNS.items()]
 
 
 def _files(rows: list[dict], where: str) -> list[dict]:
@@ -489,6 +544,7 @@ COMMON_SETTINGS = {
 _COLUMNS = frozenset(
     {"image", "image_file", "list_name", "list_order", "image_id", "pair_ids", "stimulus",
      "source", "source_code", "photograph"}
+    | set(SIZE_COLUMNS)
     | {c for f in FACTORS for c in f[1:]}
     | {"trial_type", "trial_index", "time_elapsed", "plugin_version", "rt", "response",
        "rt_key_duration", "success", "timeout", "failed_images", "failed_audio",
@@ -719,7 +775,7 @@ _RUNTIME = r"""
 """
 
 
-def _readme(study: str, lists: dict, photos: list) -> str:
+def _readme(study: str, lists: dict, photos: list, viewing: Viewing | None = None) -> str:
     """``exports/README.md``: what each file is, for whoever opens the folder."""
     names = ", ".join(f"`{n}` ({len(rows)} trials)" for n, rows in lists.items())
     files = [
@@ -739,6 +795,12 @@ def _readme(study: str, lists: dict, photos: list) -> str:
          "from here)"),
     ]
     table = "\n".join(f"| {name} | {holds} |" for name, holds in files)
+    shown = "" if viewing is None else f"""
+Sizes: the study states its viewing condition ({viewing.describe()}), so every row has the
+image's size as shown: `width_deg`, `height_deg` in degrees of visual angle (2 atan(s / 2d),
+for a size s at a distance d) and `width_cm`, `height_cm` on the screen (a PsychoPy Image
+component in `cm` units shows it so with size `$[width_cm, height_cm]`).
+"""
     return f"""# {study}: experiment files
 
 Every file here names images by paths relative to this folder (`../stimuli/<name>.png`):
@@ -766,4 +828,4 @@ Codes: `tear_code` 1 with the tear, 0 without; `face_code` the face's place in t
 `faces`; the others number the levels 1, 2, ... in sorted order; 0 where a factor does not
 reach the image (`tears` is `none` without a tear; `time_s` is empty on an image that is the
 same at every time; a `[[vary]]` factor reads `n/a`).
-"""
+{shown}"""

@@ -4,7 +4,8 @@ Layout (``results/<study>/``)::
 
     stimuli/<label>_<image id>.exr, .png   every distinct image once
     stimuli/<label>_<image id>.variance.exr  its per-sample variance (``render.variance``)
-    manifest.json, manifest.csv            every image (once) and every pair (by its images' ids)
+    manifest.json, manifest.csv            every image (once) and every pair (by its images' ids);
+                                           with ``[viewing]``, each image's size in degrees
     pairs.csv                              per pair: how and where its two images differ (FLIP too)
     exports/                               what experiment software reads, paths relative to
                                            each file: per list (all, A, B) a PsychoPy
@@ -31,7 +32,13 @@ import shutil
 
 from fxgen.errors import InputError
 from fxgen.fileio import file_sha256
-from outputs.exports import EXPORTS_DIR, study_trials, write_exports
+from outputs.exports import (
+    EXPORTS_DIR,
+    image_size,
+    study_trials,
+    viewing_of,
+    write_exports,
+)
 from outputs.results import check_output_folder, csv_text, write_json, write_text
 
 __all__ = ["StudyFolder"]
@@ -150,9 +157,21 @@ class StudyFolder:
         """The manifests, the experiment files (:func:`outputs.exports.write_exports`: a
         conditions file, a timeline and a ready page per list of the ``spec``'s ``[design]``,
         norming pages, a codebook; ``photographs`` add the realism task), the gallery and
-        ``run.json``."""
+        ``run.json``.
+
+        With the ``spec``'s ``viewing`` table (``[viewing]``), each image row gets its size in
+        degrees of visual angle (``width_deg``, ``height_deg``, after its ``resolution``) and
+        ``manifest.json`` the table; the experiment files get the sizes too. Without it (or
+        with ``viewing`` None) nothing of that is written."""
+        viewing = viewing_of(spec.get("viewing"))
+        if viewing is None:
+            spec = {k: v for k, v in spec.items() if k != "viewing"}
+            stated = {}
+        else:
+            images = [_with_size(im, viewing) for im in images]
+            stated = {"viewing": viewing.model_dump(mode="json", exclude_none=True)}
         write_json(self.path / "manifest.json", {
-            "study": self.study, "description": description, "spec": spec,
+            "study": self.study, "description": description, **stated, "spec": spec,
             "images": images, "pairs": pairs})
         write_text(self.path / "manifest.csv", csv_text(images))
         write_text(self.path / "pairs.csv", csv_text(pairs))
@@ -160,10 +179,10 @@ class StudyFolder:
         # The study's [[vary]] factors are columns too; its [design] makes the lists.
         factors = [v["name"] for v in spec.get("vary", ()) if isinstance(v, dict) and "name" in v]
         trials = study_trials(images, pairs, stimuli=self.stimuli.name, factors=factors,
-                              design=spec.get("design"))
+                              design=spec.get("design"), viewing=viewing)
         exported = write_exports(self.path, trials, study=self.study, description=description,
                                  factors=factors, photographs=photographs,
-                                 record=self.state / "exports.json")
+                                 record=self.state / "exports.json", viewing=viewing)
         pages = [f"{EXPORTS_DIR}/{name}" for name in exported if name.endswith(".html")]
         write_text(self.path / "index.html",
                    _gallery(self.study, description, pairs, by_id, pages=pages))
@@ -172,6 +191,21 @@ class StudyFolder:
             "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
                         "python": platform.python_version()},
             **run, "images": len(images), "pairs": len(pairs)})
+
+
+def _with_size(row: dict, viewing) -> dict:
+    """A copy of a manifest image row with its size in degrees (``width_deg``, ``height_deg``)
+    after its ``resolution`` (or last)."""
+    size = image_size(row, viewing)
+    deg = {k: size[k] for k in ("width_deg", "height_deg")}
+    out = {}
+    for key, value in row.items():
+        if key not in deg:
+            out[key] = value
+        if key == "resolution":
+            out.update(deg)
+    out.update((k, v) for k, v in deg.items() if k not in out)
+    return out
 
 
 def _gallery(study: str, description: str, pairs: list[dict], by_id: dict, *,

@@ -58,7 +58,7 @@ PRIMARY_NAME = "primaryaov"
 #: with which shading normal. Read from the film's *raw* sums (``film.bitmap(raw=True)``):
 #: only one sample of each pixel writes a nonzero value, so each sum is that value exactly.
 PRIMARY_AOVS = ("fx.tear_cells", "fx.hit", "fx.P.X", "fx.P.Y", "fx.P.Z", "fx.N.X", "fx.N.Y",
-                "fx.N.Z")
+                "fx.N.Z", "fx.dropped")
 #: The channels of an RGBA film before its AOVs: R, G, B, A and the weight.
 FILM_BASE_CHANNELS = 5
 #: An AOV ``primaryaov`` adds (always 0) where its film would otherwise have a power-of-two
@@ -278,6 +278,12 @@ def _moment_class():
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
             L, valid, aovs = self.nested.sample(scene, sampler, ray, medium, active)
+            # Non-finite samples are dropped, as primaryaov drops them (see there), so that
+            # the moments describe the samples the image is made of.
+            c = mi.unpolarized_spectrum(L)
+            finite = dr.isfinite(c[0]) & dr.isfinite(c[1]) & dr.isfinite(c[2])
+            L = dr.select(finite, L, 0.0)
+            aovs = [dr.select(finite & dr.isfinite(a), a, 0.0) for a in aovs]
             rgb = mi.unpolarized_spectrum(L)
             m1 = [rgb[0], rgb[1], rgb[2]]
             return L, valid, m1 + [dr.square(c) for c in m1] + list(aovs)
@@ -411,6 +417,13 @@ def _primary_class():
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
             L, valid, aovs = self.nested.sample(scene, sampler, ray, medium, active)
+            # A sample that came out NaN or infinite (a rare degenerate path: measured, one
+            # sample in an eye's pupil at 384 x 384, 16 spp) is dropped: it adds 0, and is
+            # counted in fx.dropped, instead of making its pixel NaN (written as black).
+            c = mi.unpolarized_spectrum(L)
+            finite = dr.isfinite(c[0]) & dr.isfinite(c[1]) & dr.isfinite(c[2])
+            L = dr.select(finite, L, 0.0)
+            aovs = [dr.select(finite & dr.isfinite(a), a, 0.0) for a in aovs]
             if self._ready is None:
                 raise RuntimeError("primaryaov: call prepare(scene, spp) before each render")
             width, height, spp, tears, buf = self._ready
@@ -436,6 +449,7 @@ def _primary_class():
             extra = [cells, dr.select(hit, 1.0, 0.0)]
             extra += [dr.select(hit, p[i], zero) for i in range(3)]
             extra += [dr.select(hit, nrm[i], zero) for i in range(3)]
+            extra.append(dr.select(finite, 0.0, 1.0))
             if buf is not None:  # the samples of pixels two threads add into the film
                 block = self.layout.block
                 lo = pixel * spp

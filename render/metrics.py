@@ -22,7 +22,7 @@ def luminance(rgba: np.ndarray) -> np.ndarray:
 
 
 def pair_metrics(with_rgba, without_rgba, tear_mask, diff_mask, with_display, without_display,
-                 *, bits: int = 8) -> dict:
+                 *, bits: int = 8, ppd: float | None = None) -> dict:
     """How a pair differs, and where.
 
     Parameters
@@ -37,6 +37,9 @@ def pair_metrics(with_rgba, without_rgba, tear_mask, diff_mask, with_display, wi
         The display images' code values (the PNGs).
     bits : int
         Bits per channel of the display images.
+    ppd : float, optional
+        FLIP's pixels per degree of visual angle (a study's ``[viewing]``); default
+        :data:`FLIP_PPD`.
 
     Returns
     -------
@@ -45,7 +48,7 @@ def pair_metrics(with_rgba, without_rgba, tear_mask, diff_mask, with_display, wi
         inside the tear (``mean_abs_diff_in_tear``), in the rest of the difference mask
         (``mean_abs_diff_around_tear``); the largest difference outside the mask
         (``max_abs_diff_outside_diff_mask``, 0 by design); and the perceptual difference of the
-        display images by FLIP (Andersson et al. 2020) at :data:`FLIP_PPD`, over the image
+        display images by FLIP (Andersson et al. 2020) at ``ppd`` (``flip_ppd``), over the image
         (``flip_mean``) and inside the tear (``flip_mean_in_tear``).
     """
     import flip_evaluator
@@ -57,8 +60,9 @@ def pair_metrics(with_rgba, without_rgba, tear_mask, diff_mask, with_display, wi
     top = np.float32(2**bits - 1)
     ref = without_display[..., :3].astype(np.float32) / top
     test = with_display[..., :3].astype(np.float32) / top
+    ppd = FLIP_PPD if ppd is None else float(ppd)
     fmap, fmean, _ = flip_evaluator.evaluate(ref, test, "LDR", applyMagma=False,
-                                             parameters={"ppd": FLIP_PPD})
+                                             parameters={"ppd": ppd})
     fmap = np.asarray(fmap)[..., 0]
     return {
         "tear_pixels": float(tear_mask.sum()),
@@ -69,4 +73,5 @@ def pair_metrics(with_rgba, without_rgba, tear_mask, diff_mask, with_display, wi
                                            if (~diff).any() else 0.0),
         "flip_mean": float(fmean),
         "flip_mean_in_tear": float(fmap[tear].mean()) if tear.any() else 0.0,
+        "flip_ppd": round(ppd, 3),
     }

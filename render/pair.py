@@ -69,6 +69,8 @@ class Image:
     aov_seconds : float
         Time spent after ``mi.render`` on the masks and AOVs (reading the film's sums,
         settling cut pixels; in scalar variants the second tracing pass).
+    dropped_samples : int
+        Samples that came out NaN or infinite and were dropped (added as 0) by ``primaryaov``.
     """
 
     pixels: np.ndarray
@@ -78,6 +80,7 @@ class Image:
     seconds: float
     variance: np.ndarray | None = None
     aov_seconds: float = 0.0
+    dropped_samples: int = 0
 
     @property
     def nonfinite(self) -> int:
@@ -186,9 +189,10 @@ def render_loaded(scene, settings, *, with_tear: bool) -> Image:
     hit_point = np.where(hit[:, None], point, 0.0)
     depth = np.where(hit, (hit_point - origin) @ forward, 0.0)
     normal = np.where(hit[:, None], normal, 0.0)
+    dropped = int(raw[..., k + 8].astype(np.float64).sum())
     return Image(pixels, depth.reshape(h, w).astype(np.float32),
                  normal.reshape(h, w, 3).astype(np.float32), mask, seconds, variance,
-                 _time.perf_counter() - start)
+                 _time.perf_counter() - start, dropped)
 
 
 def per_sample_variance(m1: np.ndarray, m2: np.ndarray) -> np.ndarray:

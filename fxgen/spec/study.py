@@ -5,7 +5,9 @@ seed, any stimulus key) and the factors crossed to make the set (``[factors]``: 
 expression lists, tear lists, times; and ``[[vary]]``: any other stimulus key, each a named
 factor whose levels are crossed with the rest, or zipped with the factors of the same
 ``group``). Every combination is one stimulus, shown at every time as a with-tear /
-without-tear pair.
+without-tear pair. ``[viewing]`` (optional) states how the images are shown: the viewing
+distance and the display's pixel density give each image's size in degrees of visual angle
+(:class:`Viewing`); it does not reach the renderer, so no id depends on it.
 
 A ``[[vary]]`` key is a dotted path into the stimulus spec: ``camera``, ``lights``,
 ``render.spp``, ``face.skin_tone``, ``face.redness.eyes``, ``skin_model``; ``tear.<key>``
@@ -18,12 +20,13 @@ tables and file names) is given in ``labels`` or made from the value.
 from __future__ import annotations
 
 import itertools
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, Strict, field_validator, model_validator
 
 from fxgen.errors import InputError
 from fxgen.spec._base import (Integer, Model, Seed, merge, preset_path, read_toml, stable_hash,
@@ -31,8 +34,8 @@ from fxgen.spec._base import (Integer, Model, Seed, merge, preset_path, read_tom
 from fxgen.spec.stimulus import ResolvedStimulus, StimulusSpec, resolve
 from fxgen.spec.tear import DripTear, PoolTear, ShedTear
 
-__all__ = ["Design", "Factors", "StudySpec", "StudyStimulus", "Vary", "counterbalance", "expand",
-           "load_study", "resolve_study"]
+__all__ = ["Design", "Factors", "StudySpec", "StudyStimulus", "Vary", "Viewing", "counterbalance",
+           "expand", "load_study", "resolve_study", "visual_angle_deg"]
 
 #: Stimulus keys that are factors of a study, never part of its base.
 FACTOR_KEYS = ("face", "expressions", "tears", "times")
@@ -170,7 +173,9 @@ class Vary(Model):
 #: Columns fxgen writes in manifests (a ``[[vary]]`` name may not take one).
 _RESERVED_COLUMNS = frozenset({
     "face", "face_label", "expressions", "tears", "time", "tear", "image_id", "pair_id",
-    "stimulus_id", "expression_level", "tear_level", "png", "exr", "label", "list"})
+    "stimulus_id", "expression_level", "tear_level", "png", "exr", "label", "list",
+    # an image's size as shown ([viewing])
+    "width_deg", "height_deg", "width_cm", "height_cm"})
 
 
 def _value_label(x) -> str:
@@ -210,6 +215,103 @@ class Design(Model):
     lists: Literal["latin", "all"] | None = None
     repetitions: Integer = Field(default=1, ge=1, le=100)
     shuffle_seed: Seed = 0
+
+
+#: A number > 0 (finite: the models refuse inf and nan).
+Positive = Annotated[float, Strict(), Field(gt=0.0)]
+
+
+def visual_angle_deg(size_cm: float, distance_cm: float) -> float:
+    """The visual angle, in degrees, of a size ``size_cm`` seen face-on from ``distance_cm``
+    (centred on the line of sight): ``2 atan(s / 2d)``, exact, not the small-angle
+    approximation ``s / d`` rad.
+
+    Examples
+    --------
+    >>> round(visual_angle_deg(1.0, 57.29), 3)  # 1 cm at 57.29 cm: one degree
+    1.0
+    """
+    return math.degrees(2.0 * math.atan(size_cm / (2.0 * distance_cm)))
+
+
+class Viewing(Model):
+    """How the images are shown (``[viewing]``): from how far, on what display, at what scale.
+
+    Attributes
+    ----------
+    distance_cm : float
+        From the eye to the screen.
+    pixels_per_cm : float, optional
+        The display's pixel density (37.8 for 96 dpi); or give ``screen_width_cm`` and
+        ``screen_width_px`` (the screen's visible width and its width in pixels) instead.
+    screen_width_cm, screen_width_px : float, optional
+        The other way to give the pixel density: ``screen_width_px / screen_width_cm``.
+    scale : float
+        Each image is shown at ``scale`` times its size in pixels (1: pixel for pixel).
+
+    An image ``w`` pixels wide is then ``w / pixels_per_cm * scale`` cm wide on the screen and
+    :func:`visual_angle_deg` of that wide (:meth:`image_size`).
+    """
+
+    distance_cm: Positive
+    pixels_per_cm: Positive | None = None
+    screen_width_cm: Positive | None = None
+    screen_width_px: Positive | None = None
+    scale: Positive = 1.0
+
+    @model_validator(mode="after")
+    def _one_density(self) -> Viewing:
+        screen = (self.screen_width_cm, self.screen_width_px)
+        if self.pixels_per_cm is not None and any(v is not None for v in screen):
+            raise ValueError("give the pixel density one way: 'viewing.pixels_per_cm', or "
+                             "'viewing.screen_width_cm' and 'viewing.screen_width_px', not both")
+        if self.pixels_per_cm is None:
+            if all(v is None for v in screen):
+                raise ValueError("give the display's pixel density: 'viewing.pixels_per_cm' "
+                                 "(e.g. 37.8 for 96 dpi), or 'viewing.screen_width_cm' and "
+                                 "'viewing.screen_width_px' (positive numbers)")
+            if None in screen:
+                missing = "screen_width_cm" if self.screen_width_cm is None else "screen_width_px"
+                raise ValueError(f"'viewing.{missing}' is missing: 'viewing.screen_width_cm' and "
+                                 "'viewing.screen_width_px' go together (positive numbers), or "
+                                 "give 'viewing.pixels_per_cm'")
+        return self
+
+    @property
+    def density(self) -> float:
+        """The display's pixels per cm, however given."""
+        if self.pixels_per_cm is not None:
+            return float(self.pixels_per_cm)
+        return float(self.screen_width_px) / float(self.screen_width_cm)
+
+    def size_cm(self, pixels: float) -> float:
+        """How long ``pixels`` of an image are on the screen, in cm (``scale`` applied)."""
+        return pixels / self.density * self.scale
+
+    @property
+    def pixels_per_degree(self) -> float:
+        """Image pixels per degree of visual angle at the centre of the screen (FLIP's ``ppd``):
+        one degree spans ``2 d tan(0.5 deg)`` cm there."""
+        return 2.0 * self.distance_cm * math.tan(math.radians(0.5)) * self.density / self.scale
+
+    def degrees(self, pixels: float) -> float:
+        """The visual angle of ``pixels`` of an image, in degrees."""
+        return visual_angle_deg(self.size_cm(pixels), self.distance_cm)
+
+    def image_size(self, width_px: float, height_px: float) -> dict[str, float]:
+        """An image's size as shown: ``width_deg``, ``height_deg`` (degrees of visual angle)
+        and ``width_cm``, ``height_cm`` (on the screen), rounded to 3 decimals."""
+        return {"width_deg": round(self.degrees(width_px), 3),
+                "height_deg": round(self.degrees(height_px), 3),
+                "width_cm": round(self.size_cm(width_px), 3),
+                "height_cm": round(self.size_cm(height_px), 3)}
+
+    def describe(self) -> str:
+        """In words: ``57 cm from the screen, 37.8 px/cm, at scale 1``."""
+        how = (f"{self.pixels_per_cm:g} px/cm" if self.pixels_per_cm is not None else
+               f"{self.screen_width_px:g} px across {self.screen_width_cm:g} cm "
+               f"({self.density:.4g} px/cm)")
+        return f"{self.distance_cm:g} cm from the screen, {how}, at scale {self.scale:g}"
 
 
 def counterbalance(pairs: list[tuple[str, str, str]], design: Design, *,
@@ -269,6 +371,8 @@ class StudySpec(Model):
     vary: tuple[Vary, ...] = ()
     #: How the pairs are split into participants' lists.
     design: Design = Field(default_factory=Design)
+    #: How the images are shown (their size in degrees of visual angle); None: not stated.
+    viewing: Viewing | None = None
 
     @field_validator("vary")
     @classmethod
