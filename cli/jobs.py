@@ -29,6 +29,7 @@ from fxgen.errors import InputError, Interrupted
 from fxgen.fileio import staged_dir
 from fxgen.frames import FrameSource, build_face
 from fxgen.spec import stable_hash
+from fxgen.spec._base import merge
 from fxgen.spec.stimulus import slug
 from fxgen.spec.times import check_fps, parse_times
 from outputs import images as image_files
@@ -43,11 +44,11 @@ from render.variants import versions
 
 __all__ = [
     "AnimationResult",
-    "preview",
     "FrameStats",
     "StimulusResult",
     "animate",
     "export_scene",
+    "preview",
     "render_stimulus",
     "run_study",
     "write_mesh_animation",
@@ -95,7 +96,7 @@ def rss_mb() -> float:
 #: Faces built in this process, by their spec's record: a study's identities, a preview's
 #: views and the stimuli of a script share one face (and all it has computed once: its bound
 #: expression layers, tear paths, search trees). The newest few are kept.
-_FACES: "OrderedDict[str, object]" = OrderedDict()
+_FACES: OrderedDict[str, object] = OrderedDict()
 FACES_KEPT = 2
 
 
@@ -125,8 +126,9 @@ class FaceCache:
 
 
 def _header(stim, renderer, image_id: str, time: float, with_tear: bool, nonfinite: int,
-            variant: str | None = None) -> dict:
+            variant: str | None = None, exposure_ev: float | None = None) -> dict:
     settings = stim.settings
+    ev = settings.exposure_ev if exposure_ev is None else exposure_ev
     header = {
         "fxgen_spec": json.dumps(stim.image_key(time, with_tear), sort_keys=True),
         **versions(),
@@ -136,7 +138,7 @@ def _header(stim, renderer, image_id: str, time: float, with_tear: bool, nonfini
         "image_id": image_id,
         "time": repr(float(time)),
         "tear": "with" if with_tear else "without",
-        "tone_mapping": TONE_MAPPING.format(ev=repr(settings.exposure_ev)),
+        "tone_mapping": TONE_MAPPING.format(ev=repr(ev)),
         "nonfinite_pixels": str(nonfinite),
     }
     if with_tear:
@@ -163,23 +165,26 @@ def _variance_header(header: dict, renderer, exr_name: str) -> dict:
 
 
 def _write_with_variance(stage: Path, stem: str, img: Image, renderer, header: dict,
-                         channels: dict):
+                         channels: dict, exposure_ev: float | None = None):
     """:func:`outputs.results.write_image` of one rendered image, with its variance image where
-    it has one."""
+    it has one; ``exposure_ev`` the display's (default the settings')."""
     s = renderer.settings
+    ev = s.exposure_ev if exposure_ev is None else exposure_ev
     variance_header = None
     if img.variance is not None:
         variance_header = _variance_header(header, renderer, f"{stem}.exr")
     return write_image(stage, stem, img.rgba, channels=channels, header=header,
-                       exposure_ev=s.exposure_ev, background=s.background, bits=s.png_bits,
+                       exposure_ev=ev, background=s.background, bits=s.png_bits,
                        variance=img.variance, variance_header=variance_header)
 
 
 def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool,
-           diff_mask=None, *, config: dict | None = None) -> tuple[dict, np.ndarray]:
+           diff_mask=None, *, config: dict | None = None,
+           exposure_ev: float | None = None) -> tuple[dict, np.ndarray]:
     """Write one image into ``stage``: its manifest row and its display image's code values.
     ``config`` (:func:`cli.workers.render_config`, default this process's) is what rendered it:
-    its variant, Dr.Jit threads and CPU go into the row."""
+    its variant, Dr.Jit threads and CPU go into the row. ``exposure_ev``: the display's
+    exposure where it is not the settings' (``[matching]``)."""
     if config is None:
         from cli.workers import render_config
 
@@ -201,8 +206,8 @@ def _write(stage: Path, stim, renderer, img: Image, time: float, with_tear: bool
     rgba = img.rgba
     written = _write_with_variance(stage, image_stem(label, image_id), img, renderer,
                                    _header(stim, renderer, image_id, time, with_tear, nonfinite,
-                                           config["variant"]),
-                                   channels)
+                                           config["variant"], exposure_ev),
+                                   channels, exposure_ev)
     files = {"png": written.png, "exr": written.exr,
              "png_sha256": written.png_sha256, "exr_sha256": written.exr_sha256}
     if written.variance_exr is not None:
@@ -229,41 +234,84 @@ class _Work:
     levels: dict | None = None
 
 
-def _display(stim, img: Image) -> np.ndarray:
+def _display(stim, img: Image, exposure_ev: float | None = None) -> np.ndarray:
     s = stim.settings
-    return image_files.display_codes(img.rgba, background=s.background,
-                                     exposure_ev=s.exposure_ev, bits=s.png_bits)
+    ev = s.exposure_ev if exposure_ev is None else exposure_ev
+    return image_files.display_codes(img.rgba, background=s.background, exposure_ev=ev,
+                                     bits=s.png_bits)
+
+
+def _face_luminance(img: Image, display: np.ndarray | None = None, bits: int = 8) -> float | None:
+    """The mean relative luminance of the pixels where the camera ray meets the head: of the
+    linear image, or with ``display`` of the displayed one (its sRGB codes decoded)."""
+    mask = img.depth > 0
+    if not mask.any():
+        return None
+    if display is None:
+        return float(luminance(img.rgba)[mask].mean())
+    import colour
+
+    linear = colour.cctf_decoding(display[..., :3].astype(np.float64) / (2**bits - 1),
+                                  function="sRGB")
+    return float(luminance(linear)[mask].mean())
+
+
+def _matched_exposure(stim, img: Image, matching) -> float:
+    """The display exposure (EV) that gives the head in ``img`` (a without-tear image) the mean
+    luminance ``matching.face_luminance`` (``[matching]``)."""
+    y = _face_luminance(img)
+    if y is None or y <= 0.0:
+        raise InputError(f"[matching]: the without-tear image of {stim.name} shows no lit face "
+                         "to match (the camera sees nothing of the head)")
+    return float(np.log2(matching.face_luminance / y))
+
+
+def _matching_columns(img: Image, display: np.ndarray, ev: float, bits: int) -> dict:
+    """A row's ``[matching]`` columns: the exposure, and the face's mean luminance as rendered
+    and as shown (after the display's clipping)."""
+    return {"exposure_ev": round(ev, 4), "face_luminance": _face_luminance(img),
+            "face_luminance_shown": _face_luminance(img, display, bits)}
 
 
 def _put_without(stage: Path, stim, renderer, t: float, img: Image, written: dict,
-                 levels: dict | None = None, config: dict | None = None) -> np.ndarray:
+                 levels: dict | None = None, config: dict | None = None,
+                 matching=None) -> tuple:
     """Write the without-tear image ``img`` of ``stim`` at ``t`` into ``stage`` unless
-    ``written`` (image id -> manifest row) has it; its display codes."""
+    ``written`` (image id -> manifest row) has it: ``(img, display codes, exposure)``, what
+    :func:`_put_pair` takes as its partner. With ``matching`` (``[matching]``) the display
+    exposure is chosen for the face's mean luminance (else the settings' own: None)."""
     image_id = stim.image_id(t, False)
+    ev = _matched_exposure(stim, img, matching) if matching is not None else None
     if image_id in written:
-        return _display(stim, img)
-    written[image_id], display = _write(stage, stim, renderer, img, t, False, config=config)
+        return img, _display(stim, img, ev), ev
+    written[image_id], display = _write(stage, stim, renderer, img, t, False, config=config,
+                                        exposure_ev=ev)
+    if ev is not None:
+        written[image_id].update(_matching_columns(img, display, ev, stim.settings.png_bits))
     if levels is not None:
         _levels(written[image_id], stim, levels)
-    return display
+    return img, display, ev
 
 
 def _put_pair(stage: Path, stim, renderer, t: float, img_w: Image, without: dict,
               written: dict, stages: Stages, levels: dict | None = None,
               config: dict | None = None, ppd: float | None = None) -> dict:
     """Write the with-tear image ``img_w`` of ``stim`` at ``t`` (unless ``written`` has it)
-    with its difference mask against its partner in ``without`` (image id -> (Image, display
-    codes)); the pair's row."""
+    with its difference mask against its partner in ``without`` (image id ->
+    :func:`_put_without`'s triple), at its partner's exposure; the pair's row."""
     with_id, without_id = stim.image_id(t, True), stim.image_id(t, False)
-    img_o, display_o = without[without_id]
+    img_o, display_o, ev = without[without_id]
     with stages.timer("metrics"):
         diff = difference_mask(img_w.pixels, img_o.pixels)
     with stages.timer("write"):
         if with_id in written:  # written already (by another pair, or an earlier run)
-            display_w = _display(stim, img_w)
+            display_w = _display(stim, img_w, ev)
         else:
             written[with_id], display_w = _write(stage, stim, renderer, img_w, t, True, diff,
-                                                 config=config)
+                                                 config=config, exposure_ev=ev)
+            if ev is not None:
+                written[with_id].update(_matching_columns(img_w, display_w, ev,
+                                                          stim.settings.png_bits))
             if levels is not None:
                 _levels(written[with_id], stim, levels)
     with stages.timer("metrics"):
@@ -276,7 +324,7 @@ def _put_pair(stage: Path, stim, renderer, t: float, img_w: Image, without: dict
 def _without_images(works, keeper, stage: Path, written: dict, stages: Stages,
                     config: dict | None = None) -> dict:
     """Every without-tear image the pairs of ``works`` need, rendered once each, in order:
-    ``{image id: (Image, display codes)}``. Those not in ``written`` (image id -> manifest
+    ``{image id: (Image, display codes, exposure)}``. Those not in ``written`` (image id -> manifest
     row) are written into ``stage`` and added to it.
 
     They come first, before any with-tear image: they share one scene layout (no tears), so
@@ -293,9 +341,8 @@ def _without_images(works, keeper, stage: Path, written: dict, stages: Stages,
                 frame = w.source.at(t, tears=False)
             img = keeper.image(w.renderer, frame, with_tear=False)
             with stages.timer("write"):
-                display = _put_without(stage, w.stim, w.renderer, t, img, written, w.levels,
-                                       config)
-            out[image_id] = (img, display)
+                out[image_id] = _put_without(stage, w.stim, w.renderer, t, img, written,
+                                             w.levels, config)
     return out
 
 
@@ -443,14 +490,30 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
     stages = Stages()
     parallel = workers is not None or scheduler is not None
     with stages.timer("setup"):
-        study, stimuli = resolve_study(path, overrides=overrides,
-                                       face_fingerprint=face.fingerprint() if face is not None
-                                       else None)
+        fingerprint = face.fingerprint() if face is not None else None
+        study, stimuli = resolve_study(path, overrides=overrides, face_fingerprint=fingerprint)
         out = Path(out_dir) if out_dir is not None else Path("results") / study.name
         folder = StudyFolder(out, study.name, replace=replace, what=what)
         renderers = {}
         for item in stimuli:  # the variant is chosen (and checked) before anything renders
             renderers[item.index] = Renderer(item.stimulus, variant=variant)
+    noise = None
+    if study.noise is not None and "spp" in (overrides or {}).get("render", {}):
+        log.warning("[noise]: spp given on the command line (%s): the noise budget is not "
+                    "measured", overrides["render"]["spp"])
+    elif study.noise is not None:  # measured before anything is written
+        from cli.noise import choose_spp
+
+        with stages.timer("noise budget"):
+            ppd = study.viewing.pixels_per_degree if study.viewing is not None else None
+            spp, noise = choose_spp(study, stimuli, ppd=ppd, variant=variant, face=face)
+            chosen = merge(overrides or {}, {"render": {"spp": spp}})
+            study, stimuli = resolve_study(path, overrides=chosen, face_fingerprint=fingerprint)
+            renderers = {item.index: Renderer(item.stimulus, variant=variant)
+                         for item in stimuli}
+        log.info("[noise]: %d spp meets flip_max %g in every sampled stimulus", spp,
+                 study.noise.flip_max)
+    with stages.timer("setup"):
         if parallel and face is not None:
             raise InputError("a face given in code cannot be sent to worker processes: name "
                              "it in the study (a mesh file or the built-in head)")
@@ -463,7 +526,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
             folder.claim()
             done = folder.completed()
         info = _study_body(study, stimuli, folder, out, renderers, done, stages, start,
-                           pool=pool if parallel else None, face=face, scenes=scenes,
+                           pool=pool if parallel else None, face=face, scenes=scenes, noise=noise,
                            variant=variant, progress=progress, iter_task=iter_task,
                            make_tasks=make_tasks, keeper=SceneKeeper(scenes, stages))
     if info["failed"] and not (info["rendered"] or info["reused"]):
@@ -476,7 +539,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
 
 
 def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, pool, face,
-                scenes, variant, progress, iter_task, make_tasks, keeper) -> dict:
+                scenes, variant, progress, iter_task, make_tasks, keeper, noise=None) -> dict:
     """:func:`run_study` after the folder is claimed."""
     images: dict[str, dict] = {}
     stim_pairs: dict = {}  # stimulus index -> its pair rows (labels added)
@@ -489,6 +552,7 @@ def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, 
     worker_stages = Stages()
     # FLIP's pixels per degree: the study's viewing, where it states one.
     ppd = study.viewing.pixels_per_degree if getattr(study, "viewing", None) else None
+    matching = getattr(study, "matching", None)  # [matching]: display exposure per pair
 
     def message():
         n = counts["rendered"] + counts["reused"]
@@ -541,9 +605,10 @@ def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, 
                             i = job.stimulus.image_id(t, False)
                             if i in part.images and i not in without:
                                 with stages.timer("write"):
-                                    without[i] = (part.images[i], _put_without(
+                                    without[i] = _put_without(
                                         stage, job.stimulus, renderers[job.index], t,
-                                        part.images[i], images, job.levels, part.config))
+                                        part.images[i], images, job.levels, part.config,
+                                        matching)
                                 advance([i])
                 continue
             item = by_index[part.index]
@@ -607,6 +672,8 @@ def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, 
            "stages_s": stages.as_dict()}
     if pool is not None:
         run["worker_stages_s"] = worker_stages.as_dict()
+    if noise is not None:  # [noise]: what was measured, and the spp chosen
+        run["noise_budget"] = noise
     if counts["rendered"] or counts["reused"] or not failed:
         with stages.timer("summary"):
             run["seconds"] = round(_time.perf_counter() - start, 2)
@@ -617,6 +684,8 @@ def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, 
         folder.abandon()
     return {"study": study.name, "out": str(out), "images": len(image_rows), "pairs": len(pairs),
             "stimuli": len(stimuli), **counts, "failed": failed, "rendered_on": where,
+            "spp": sorted({item.stimulus.settings.spp for item in stimuli}),
+            "noise_budget": noise,
             "seconds": round(_time.perf_counter() - start, 2),
             "scene_loads": tallies["loads"], "scene_updates": tallies["updates"],
             "stages_s": stages.as_dict()}

@@ -278,11 +278,10 @@ def _load(args):
 
 
 def cmd_preview(args) -> int:
+    from cli import jobs
     from fxgen.spec import StimulusSpec, resolve
     from fxgen.spec._base import validate
     from outputs.results import check_output_folder
-
-    from cli import jobs
 
     check_output_folder(args.out, what="--out")
     if not math.isfinite(args.time):
@@ -316,6 +315,7 @@ def cmd_preview(args) -> int:
 def cmd_mesh(args) -> int:
     from pydantic import ValidationError
 
+    from cli import jobs
     from fxgen.frames import build_face
     from fxgen.spec import FaceSpec
     from fxgen.spec._base import describe_validation_error, validate
@@ -323,8 +323,6 @@ def cmd_mesh(args) -> int:
     from fxgen.spec.tear import load_tear, tear_from_dict
     from fxgen.spec.times import parse_times
     from outputs.results import check_output_folder
-
-    from cli import jobs
 
     if not args.expression and not args.tear:
         raise InputError("fxgen mesh needs at least one --expression or --tear")
@@ -369,7 +367,6 @@ def cmd_render(args) -> int:
     from rich.table import Table
 
     from cli import jobs
-
     from outputs.results import check_output_folder
 
     check_output_folder(args.out, what="--out")
@@ -394,9 +391,8 @@ def cmd_render(args) -> int:
 
 
 def cmd_animate(args) -> int:
-    from fxgen.spec.times import check_fps
-
     from cli import jobs
+    from fxgen.spec.times import check_fps
     from outputs.results import check_output_folder
 
     check_output_folder(args.out, what="--out")
@@ -497,7 +493,7 @@ def _print_plan(plan: dict) -> int:
 
 class _progress_bar:
     """A progress bar on stderr while a study renders (images done, rate, time left): a live
-    bar on a terminal, else a line at most every :attr:`EVERY_S` seconds."""
+    bar on a terminal, else a log line (``-v``) at most every :attr:`EVERY_S` seconds."""
 
     EVERY_S = 10.0
 
@@ -509,8 +505,14 @@ class _progress_bar:
     def __enter__(self):
         import time
 
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn, TimeRemainingColumn)
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         self.start = time.perf_counter()
         self.err = console(stderr=True)
@@ -531,10 +533,10 @@ class _progress_bar:
             self.bar.update(self.task, completed=done, total=total,
                             rate=f"{rate:.1f} images/min")
         elif not self.off and (now - self.last >= self.EVERY_S or done == total):
-            self.last = now
+            self.last = now  # a log line (shown with -v): stderr stays for errors
             left = (total - done) / rate * 60.0 if rate > 0 else float("nan")
-            self.err.print(f"{done}/{total} images, {rate:.1f} images/min, "
-                           f"{left / 60.0:.1f} min left")
+            logging.getLogger("fxgen.progress").info(
+                "%d/%d images, %.1f images/min, %.1f min left", done, total, rate, left / 60.0)
 
     def __exit__(self, *exc):
         if self.bar is not None:

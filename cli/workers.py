@@ -203,7 +203,8 @@ def iter_task(task: Task, *, keeper=None, faces=None, stages=None):
 
     if keeper is None:
         keeper, faces = _process_state(task.scenes)
-    stages = stages if stages is not None else Stages()
+    if stages is None:  # this task's own, the keeper's render stages included
+        stages = keeper.stages = Stages()
     config = render_config()
     loads, updates = keeper.loads, keeper.updates
 

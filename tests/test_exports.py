@@ -401,3 +401,12 @@ def test09_photographs_make_a_realism_task_among_the_renders(study, tmp_path):
     with pytest.raises(ValueError, match="photograph .*expected an image file"):
         write_exports(copy, study_trials(images, []), study="tears",
                       photographs=[copy / "manifest.json"])
+
+
+def test10_every_column_fxgen_writes_is_reserved_from_factor_names():
+    """A [[vary]] factor may not be named like a column of the manifests or the experiment
+    files (it would overwrite it)."""
+    from fxgen.spec.study import _RESERVED_COLUMNS
+    from outputs.exports import _COLUMNS
+
+    assert _COLUMNS <= _RESERVED_COLUMNS, sorted(_COLUMNS - _RESERVED_COLUMNS)

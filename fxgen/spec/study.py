@@ -34,7 +34,7 @@ from fxgen.spec._base import (Integer, Model, Seed, merge, preset_path, read_tom
 from fxgen.spec.stimulus import ResolvedStimulus, StimulusSpec, resolve
 from fxgen.spec.tear import DripTear, PoolTear, ShedTear
 
-__all__ = ["Design", "Factors", "StudySpec", "StudyStimulus", "Vary", "Viewing", "counterbalance",
+__all__ = ["Design", "Factors", "Matching", "NoiseBudget", "StudySpec", "StudyStimulus", "Vary", "Viewing", "counterbalance",
            "expand", "load_study", "resolve_study", "visual_angle_deg"]
 
 #: Stimulus keys that are factors of a study, never part of its base.
@@ -175,7 +175,23 @@ _RESERVED_COLUMNS = frozenset({
     "face", "face_label", "expressions", "tears", "time", "tear", "image_id", "pair_id",
     "stimulus_id", "expression_level", "tear_level", "png", "exr", "label", "list",
     # an image's size as shown ([viewing])
-    "width_deg", "height_deg", "width_cm", "height_cm"})
+    "width_deg", "height_deg", "width_cm", "height_cm",
+    # the rest of an image's and a pair's manifest row
+    "png_sha256", "exr_sha256", "variance_exr", "variance_exr_sha256", "spp", "seed",
+    "resolution", "integrator", "variant", "threads", "cpu", "render_seconds",
+    "mean_luminance", "nonfinite_pixels", "dropped_samples", "exposure_ev", "face_luminance",
+    "face_luminance_shown", "with_image", "without_image", "tear_pixels", "differing_pixels",
+    "mean_abs_diff_in_tear", "mean_abs_diff_around_tear", "max_abs_diff_outside_diff_mask",
+    "flip_mean", "flip_mean_in_tear", "flip_ppd",
+    # the experiment files' columns (outputs.exports; a test keeps the two lists in step)
+    "expressions_code", "face_code", "tear_code", "tears_code", "time_code", "time_s",
+    "image", "image_file", "list_name", "list_order", "pair_ids", "stimulus", "source",
+    "source_code", "photograph", "trial_type", "trial_index", "time_elapsed",
+    "plugin_version", "rt", "response", "rt_key_duration", "success", "timeout",
+    "failed_images", "failed_audio", "failed_video", "phase", "trial_number", "study", "page",
+    "participant", "order_seed", "fxgen_version", "jspsych_version", "started",
+    "image_natural_width", "image_natural_height", "sadness", "judgement",
+    "judged_source"})
 
 
 def _value_label(x) -> str:
@@ -314,6 +330,77 @@ class Viewing(Model):
         return f"{self.distance_cm:g} cm from the screen, {how}, at scale {self.scale:g}"
 
 
+class Matching(Model):
+    """Luminance matching across faces (``[matching]``): each pair's display exposure set so
+    that the face in its without-tear image has the mean luminance ``face_luminance``.
+
+    Attributes
+    ----------
+    face_luminance : float
+        The target: the mean relative luminance Y (sRGB primaries, linear, 0 black to 1 the
+        display's white) of the pixels the head covers (hair and eyes included; where the
+        camera ray meets the head) in the displayed image, before the display's clipping.
+        Both images of a pair get the same exposure, so the pair still differs only where the
+        tear's light goes; the EXR images stay as rendered (linear, unexposed).
+    """
+
+    face_luminance: Annotated[float, Strict(), Field(gt=0.0, lt=1.0)]
+
+
+class NoiseBudget(Model):
+    """Samples per pixel chosen for the noise (``[noise]``): the fewest of ``candidates`` at
+    which the Monte Carlo noise inside the tear is under ``flip_max``, measured with FLIP
+    against a converged reference (``reference_spp``) on a sample of the study's stimuli
+    (:func:`cli.noise.choose_spp`).
+
+    Each sampled stimulus is measured at the time its tear covers the most pixels (a stimulus
+    whose tear is never in view is skipped): its with-tear image at each candidate spp (its
+    own seed, as the study renders it) against the reference (another seed, so that the two
+    noises are independent), both as display images, by the mean of FLIP's error map over the
+    pixels the tear covers. The tear mask does not depend on the spp; no image id depends on
+    this table, only on the spp it chooses.
+
+    Attributes
+    ----------
+    flip_max : float
+        The largest mean FLIP error inside the tear (LDR display images, at the study's
+        viewing's pixels per degree where it has ``[viewing]``) of a candidate render against
+        the reference; 0 < flip_max < 1.
+    reference_spp : int
+        Samples per pixel of the converged reference (at least 4 times the largest candidate).
+    candidates : list of int
+        The spp tried, in increasing order; the study renders at the first that meets the
+        budget in every sampled stimulus.
+    sample : int
+        How many stimuli (with tears) are measured, drawn with ``seed``.
+    seed : int
+        Which stimuli are drawn.
+    """
+
+    flip_max: Annotated[float, Strict(), Field(gt=0.0, lt=1.0)]
+    reference_spp: Integer = Field(default=1024, ge=16)
+    candidates: tuple[Integer, ...] = (4, 9, 16, 36, 64, 144, 256)
+    sample: Integer = Field(default=2, ge=1)
+    seed: Seed = 0
+
+    @field_validator("candidates")
+    @classmethod
+    def _increasing(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        if not v:
+            raise ValueError("give at least one candidate spp")
+        if any(c < 1 for c in v) or any(b <= a for a, b in zip(v, v[1:], strict=False)):
+            raise ValueError(f"expected positive spp in increasing order, got {list(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _reference_above(self) -> NoiseBudget:
+        if self.reference_spp < 4 * self.candidates[-1]:
+            raise ValueError(f"'noise.reference_spp' = {self.reference_spp} is not converged "
+                             f"against the largest candidate ({self.candidates[-1]} spp): give "
+                             f"at least {4 * self.candidates[-1]}")
+        return self
+
+
 def counterbalance(pairs: list[tuple[str, str, str]], design: Design, *,
                    where: str = "study") -> dict[str, list[tuple[str, str]]]:
     """The lists of a design: list name -> [(pair id, "with" or "without"), ...] in the pairs'
@@ -373,6 +460,10 @@ class StudySpec(Model):
     design: Design = Field(default_factory=Design)
     #: How the images are shown (their size in degrees of visual angle); None: not stated.
     viewing: Viewing | None = None
+    #: Each pair's display exposure set for one mean face luminance; None: the spec's own.
+    matching: Matching | None = None
+    #: spp chosen for a noise budget inside the tear; None: the spec's own spp.
+    noise: NoiseBudget | None = None
 
     @field_validator("vary")
     @classmethod

@@ -81,6 +81,8 @@ def test01_two_local_workers_and_a_dask_cluster_give_the_same_bytes(on_two_worke
     assert {r["threads"] for r in rows_two} == {max(1, len(__import__("os").sched_getaffinity(0)) // 2)}
     run = json.loads((tmp / "two" / "run.json").read_text())
     assert [c["variant"] for c in run["configurations"]] == [variant]
+    # The workers' own seconds: Mitsuba's renders among them.
+    assert run["worker_stages_s"]["render"] > 0 and run["worker_stages_s"]["scene_load"] > 0
 
 
 @pytest.mark.slow
