@@ -455,7 +455,7 @@ def render_stimulus(stim, out_dir, *, pair: bool = True, face=None, variant: str
 def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
               replace: bool = False, variant: str | None = None, what: str = "study folder",
               scenes: str = "inplace", workers: int | None = None, scheduler: str | None = None,
-              progress=None) -> dict:
+              progress=None, photographs=()) -> dict:
     """Render a study into ``out_dir`` (default ``results/<name>``); ``run.json``'s data.
 
     Every stimulus is validated before any is rendered; the folder is checked and claimed;
@@ -478,8 +478,9 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
     A stimulus that fails (a tear through the skin, a renderer error) is reported in the
     returned ``failed`` list with its error, and the others go on; when every stimulus to render
     fails, nothing is kept and the first error is raised. ``progress(done, total)`` is called
-    as images are written. The returned data (and ``run.json``) hold the seconds spent per
-    stage (``stages_s``).
+    as images are written. ``photographs`` (image files of real faces) add the realism task to
+    the exports (``norming_realism.html``), checked before anything renders. The returned data
+    (and ``run.json``) hold the seconds spent per stage (``stages_s``).
     """
     from cli.workers import DaskPool, iter_task, make_tasks
     from fxgen.errors import FxgenError
@@ -489,6 +490,13 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
     start = _time.perf_counter()
     stages = Stages()
     parallel = workers is not None or scheduler is not None
+    from outputs.exports import PHOTO_SUFFIXES
+
+    photographs = [Path(p) for p in photographs or ()]
+    for photo in photographs:  # before anything renders
+        if not photo.is_file() or photo.suffix.lower() not in PHOTO_SUFFIXES:
+            raise InputError(f"--photographs {photo}: expected an image file "
+                             f"({', '.join(PHOTO_SUFFIXES)})")
     with stages.timer("setup"):
         fingerprint = face.fingerprint() if face is not None else None
         study, stimuli = resolve_study(path, overrides=overrides, face_fingerprint=fingerprint)
@@ -528,6 +536,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
         info = _study_body(study, stimuli, folder, out, renderers, done, stages, start,
                            pool=pool if parallel else None, face=face, scenes=scenes, noise=noise,
                            variant=variant, progress=progress, iter_task=iter_task,
+                           photographs=photographs,
                            make_tasks=make_tasks, keeper=SceneKeeper(scenes, stages))
     if info["failed"] and not (info["rendered"] or info["reused"]):
         first = info["failed"][0]
@@ -539,7 +548,8 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
 
 
 def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, pool, face,
-                scenes, variant, progress, iter_task, make_tasks, keeper, noise=None) -> dict:
+                scenes, variant, progress, iter_task, make_tasks, keeper, noise=None,
+                photographs=()) -> dict:
     """:func:`run_study` after the folder is claimed."""
     images: dict[str, dict] = {}
     stim_pairs: dict = {}  # stimulus index -> its pair rows (labels added)
@@ -679,7 +689,7 @@ def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, 
             run["seconds"] = round(_time.perf_counter() - start, 2)
             folder.write_summary(description=study.description,
                                  spec=study.model_dump(mode="json"), images=image_rows,
-                                 pairs=pairs, run=run)
+                                 pairs=pairs, run=run, photographs=photographs)
     else:
         folder.abandon()
     return {"study": study.name, "out": str(out), "images": len(image_rows), "pairs": len(pairs),

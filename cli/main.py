@@ -448,7 +448,8 @@ def cmd_study(args) -> int:
         with _progress_bar(args.no_progress) as progress:
             info = jobs.run_study(args.spec, args.out, overrides=overrides or None,
                                   replace=args.replace, what=what, workers=args.workers,
-                                  scheduler=args.scheduler, progress=progress)
+                                  scheduler=args.scheduler, progress=progress,
+                                  photographs=args.photographs)
     except InputError as err:
         raise _blame(err, options) from None
     con = console()
@@ -671,6 +672,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print the images, pairs, estimated time and where files go; render "
                         "nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--photographs", nargs="+", type=Path, default=(), metavar="IMAGE",
+                   help="photographs of real faces (PNG, JPEG): adds the photograph-or-render "
+                        "task, exports/norming_realism.html")
 
     p = add("export-scene", cmd_export_scene, "write a stimulus's scene as Mitsuba XML plus PLY meshes")
     _stimulus_args(p)

@@ -110,7 +110,13 @@ def bspline_control_points(strands) -> tuple[np.ndarray, np.ndarray]:
 
 def hair_specs(face, groups=None) -> list[HairSpec]:
     """The hair curves of ``face`` (:func:`fxgen.face.hair.strands_at`), one spec a group;
-    empty for a face without hair (every face but the scan-based head, by default)."""
+    empty for a face without hair (every face but the scan-based head, by default). Computed
+    once per face object: the with- and without-tear images of a time share their face."""
+    key = ("hair_specs", None if groups is None else tuple(groups))
+    return face.memo(key, lambda: _hair_specs(face, groups))
+
+
+def _hair_specs(face, groups) -> list[HairSpec]:
     from fxgen.face.hair import strands_at
 
     strands = strands_at(face, groups)

@@ -306,4 +306,7 @@ def skin_normal_map(face) -> np.ndarray | None:
         n.setflags(write=False)
         return n
 
-    return rest.memo(("skin_normal_map", strength), build)
+    from fxgen.face.cache import stored  # about a second per face: kept across runs too
+
+    return rest.memo(("skin_normal_map", strength), lambda: stored(
+        rest, "skin_normal_map", [face_relief_seed(rest), float(strength)], build))

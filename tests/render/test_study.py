@@ -155,3 +155,30 @@ def test05_factor_keys_in_base_and_empty_tear_levels_are_refused(tmp_path, face)
     path.write_text(text.replace("tears = [ [", "tears = [ [], ["))
     with pytest.raises(InputError, match=r"factors.tears.*no tear"):
         load_study(path)
+
+
+def test_photographs_add_the_realism_task_and_a_bad_one_is_refused_first(tmp_path, face,
+                                                                          variant, capsys):
+    """``photographs`` (``--photographs`` on the command line) add norming_realism.html with
+    copies of the photographs; a missing or non-image file is refused before anything renders
+    (exit 2, naming it, nothing written)."""
+    import numpy as np
+    from PIL import Image as PILImage
+
+    from cli.main import main
+
+    photo = tmp_path / "real.png"
+    PILImage.fromarray(np.full((8, 8, 3), 128, np.uint8)).save(photo)
+    path = _study(tmp_path, face)
+    out = tmp_path / "out"
+    run_study(path, out, face=face, photographs=[photo])
+    page = (out / "exports" / "norming_realism.html").read_text()
+    assert "photographs/001_real.png" in page
+    assert (out / "exports" / "photographs" / "001_real.png").read_bytes() == photo.read_bytes()
+    bad = tmp_path / "notes.txt"
+    bad.write_text("x")
+    for given in (tmp_path / "missing.jpg", bad):
+        assert main(["study", str(path), "--out", str(tmp_path / "cli"), "--photographs",
+                     str(given)]) == 2
+        assert f"--photographs {given}: expected an image file" in capsys.readouterr().err
+    assert not (tmp_path / "cli").exists()
