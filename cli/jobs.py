@@ -482,7 +482,7 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
     the exports (``norming_realism.html``), checked before anything renders. The returned data
     (and ``run.json``) hold the seconds spent per stage (``stages_s``).
     """
-    from cli.workers import DaskPool, iter_task, make_tasks
+    from cli.workers import DaskPool
     from fxgen.errors import FxgenError
     from fxgen.spec.study import resolve_study
     from render.live import SceneKeeper, Stages
@@ -535,9 +535,9 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
             done = folder.completed()
         info = _study_body(study, stimuli, folder, out, renderers, done, stages, start,
                            pool=pool if parallel else None, face=face, scenes=scenes, noise=noise,
-                           variant=variant, progress=progress, iter_task=iter_task,
+                           variant=variant, progress=progress,
                            photographs=photographs,
-                           make_tasks=make_tasks, keeper=SceneKeeper(scenes, stages))
+                           keeper=SceneKeeper(scenes, stages))
     if info["failed"] and not (info["rendered"] or info["reused"]):
         first = info["failed"][0]
         n = len(info["failed"])
@@ -548,9 +548,11 @@ def run_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
 
 
 def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, pool, face,
-                scenes, variant, progress, iter_task, make_tasks, keeper, noise=None,
+                scenes, variant, progress, keeper, noise=None,
                 photographs=()) -> dict:
     """:func:`run_study` after the folder is claimed."""
+    from cli.workers import iter_task, make_tasks
+
     images: dict[str, dict] = {}
     stim_pairs: dict = {}  # stimulus index -> its pair rows (labels added)
     reused: dict = {}  # stimulus index -> its record's image ids

@@ -278,18 +278,24 @@ def _moment_class():
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
             L, valid, aovs = self.nested.sample(scene, sampler, ray, medium, active)
-            # Non-finite samples are dropped, as primaryaov drops them (see there), so that
-            # the moments describe the samples the image is made of.
-            c = mi.unpolarized_spectrum(L)
-            finite = dr.isfinite(c[0]) & dr.isfinite(c[1]) & dr.isfinite(c[2])
-            L = dr.select(finite, L, 0.0)
-            aovs = [dr.select(finite & dr.isfinite(a), a, 0.0) for a in aovs]
+            # Non-finite samples dropped, as primaryaov drops them, so that the moments
+            # describe the samples the image is made of.
+            L, aovs, _ = _finite_samples(L, aovs)
             rgb = mi.unpolarized_spectrum(L)
             m1 = [rgb[0], rgb[1], rgb[2]]
             return L, valid, m1 + [dr.square(c) for c in m1] + list(aovs)
 
     _MOMENT_CLASSES[mi.variant()] = RgbMomentIntegrator
     return RgbMomentIntegrator
+
+
+def _finite_samples(L, aovs):
+    """``L`` and ``aovs`` with every lane whose RGB is NaN or infinite set to 0 (and any
+    non-finite AOV): (L, aovs, the mask of finite lanes)."""
+    c = mi.unpolarized_spectrum(L)
+    finite = dr.isfinite(c[0]) & dr.isfinite(c[1]) & dr.isfinite(c[2])
+    return (dr.select(finite, L, 0.0),
+            [dr.select(finite & dr.isfinite(a), a, 0.0) for a in aovs], finite)
 
 
 _PRIMARY_CLASSES: dict[str, type] = {}
@@ -420,10 +426,7 @@ def _primary_class():
             # A sample that came out NaN or infinite (a rare degenerate path: measured, one
             # sample in an eye's pupil at 384 x 384, 16 spp) is dropped: it adds 0, and is
             # counted in fx.dropped, instead of making its pixel NaN (written as black).
-            c = mi.unpolarized_spectrum(L)
-            finite = dr.isfinite(c[0]) & dr.isfinite(c[1]) & dr.isfinite(c[2])
-            L = dr.select(finite, L, 0.0)
-            aovs = [dr.select(finite & dr.isfinite(a), a, 0.0) for a in aovs]
+            L, aovs, finite = _finite_samples(L, aovs)
             if self._ready is None:
                 raise RuntimeError("primaryaov: call prepare(scene, spp) before each render")
             width, height, spp, tears, buf = self._ready
