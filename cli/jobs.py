@@ -664,8 +664,15 @@ def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, 
     if pool is None:
         tallies = {"loads": keeper.loads, "updates": keeper.updates}
     pairs = [p for item in stimuli for p in stim_pairs.get(item.index, ())]
+    any_clips = any(item.clips for item in stimuli)
+    if any_clips:  # a frame's pair names its clips; a still pair none
+        for item in stimuli:
+            stills = set(item.pair_times)
+            for p in stim_pairs.get(item.index, ()):
+                p["clip"] = "" if p["time"] in stills else "+".join(
+                    c.name for c in item.clips if p["time"] in c.frame_times)
     for p in pairs:
-        if p["tear_pixels"] == 0:
+        if p["tear_pixels"] == 0 and not p.get("clip"):
             log.warning("pair %s (%s; %s; %s; t = %g s): no tear is seen, the two images differ only "
                         "by the tear's shadow and light, if at all (not formed yet, or fallen away?)",
                         p["pair_id"], p["face_label"], p["expressions"], p["tears"], p["time"])
@@ -686,16 +693,30 @@ def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, 
         run["worker_stages_s"] = worker_stages.as_dict()
     if noise is not None:  # [noise]: what was measured, and the spp chosen
         run["noise_budget"] = noise
+    clips, clip_pairs = [], []
     if counts["rendered"] or counts["reused"] or not failed:
+        if any_clips:
+            from outputs.clips import make_clips
+
+            with stages.timer("clips"):
+                kept = [item for item in stimuli if item.index in stim_pairs]
+                clips, clip_pairs = make_clips(folder.path, kept, images, pairs,
+                                               record=folder.state / "clips.json")
+            for cp in clip_pairs:
+                if cp["frames_with_tear_seen"] == 0:
+                    log.warning("clip pair %s (%s; %s; %s; %s): no frame shows the tear",
+                                cp["clip_pair_id"], cp["face_label"], cp["expressions"],
+                                cp["tears"], cp["clip"])
         with stages.timer("summary"):
             run["seconds"] = round(_time.perf_counter() - start, 2)
             folder.write_summary(description=study.description,
                                  spec=study.model_dump(mode="json"), images=image_rows,
-                                 pairs=pairs, run=run, photographs=photographs)
+                                 pairs=pairs, run=run, photographs=photographs,
+                                 clips=clips, clip_pairs=clip_pairs)
     else:
         folder.abandon()
     return {"study": study.name, "out": str(out), "images": len(image_rows), "pairs": len(pairs),
-            "stimuli": len(stimuli), **counts, "failed": failed, "rendered_on": where,
+            "clips": len(clips), "clip_pairs": len(clip_pairs), "stimuli": len(stimuli), **counts, "failed": failed, "rendered_on": where,
             "spp": sorted({item.stimulus.settings.spp for item in stimuli}),
             "noise_budget": noise,
             "seconds": round(_time.perf_counter() - start, 2),
@@ -768,7 +789,9 @@ def plan_study(path, out_dir=None, *, overrides: dict | None = None, face=None,
     variance = any(item.stimulus.settings.variance for item in stimuli)
     return {"study": study.name, "out": str(out), "stimuli": len(stimuli),
             "stimuli_to_render": len(todo), "stimuli_complete": len(stimuli) - len(todo),
-            "images": len(all_ids), "pairs": pairs, "images_to_render": len(new),
+            "images": len(all_ids), "pairs": pairs,
+            "clip_pairs": sum(len(item.clips) for item in stimuli),
+            "images_to_render": len(new),
             "images_complete": len(kept & all_ids), "tasks": len(tasks),
             "estimated_seconds": round(seconds, 1), "cores": cores,
             "files": {"stimuli": str(out / "stimuli"),

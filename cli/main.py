@@ -454,7 +454,9 @@ def cmd_study(args) -> int:
         raise _blame(err, options) from None
     con = console()
     con.print(
-        f"study {info['study']}: {info['images']} images in {info['pairs']} pairs in {info['out']} "
+        f"study {info['study']}: {info['images']} images in {info['pairs']} pairs"
+        + (f" ({info['clip_pairs']} clip pairs of {info['clips']} videos)" if info.get("clips")
+           else "") + f" in {info['out']} "
         f"({info['rendered']} of {info['stimuli']} stimuli rendered, {info['reused']} reused, "
         f"{info['seconds']:.1f} s, on {info['rendered_on']})"
     )
@@ -462,6 +464,8 @@ def cmd_study(args) -> int:
     con.print(f"gallery: {out / 'index.html'}")
     con.print(f"experiment files (PsychoPy, jsPsych): {out / 'exports'}{os.sep}")
     con.print(f"manifests: {out / 'manifest.json'}, {out / 'pairs.csv'}")
+    if info.get("clips"):
+        con.print(f"videos (WebM, MP4 and frames): {out / 'clips'}{os.sep}")
     if info["failed"]:
         from rich.markup import escape
 
@@ -479,7 +483,9 @@ def _print_plan(plan: dict) -> int:
     con = console()
     minutes = plan["estimated_seconds"] / 60.0
     con.print(f"study {plan['study']}: {plan['stimuli']} stimuli, {plan['images']} distinct "
-              f"images in {plan['pairs']} pairs")
+              f"images in {plan['pairs']} pairs"
+              + (f", {plan['clip_pairs']} clip pairs (their frames among the pairs)"
+                 if plan.get("clip_pairs") else ""))
     con.print(f"complete in {plan['out']}: {plan['stimuli_complete']} stimuli "
               f"({plan['images_complete']} images); to render: {plan['stimuli_to_render']} "
               f"stimuli, {plan['images_to_render']} images in {plan['tasks']} task(s)")

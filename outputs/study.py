@@ -4,9 +4,12 @@ Layout (``results/<study>/``)::
 
     stimuli/<label>_<image id>.exr, .png   every distinct image once
     stimuli/<label>_<image id>.variance.exr  its per-sample variance (``render.variance``)
+    clips/<label>_<clip id>.webm, .mp4, /   a clip level's with-tear and without-tear videos and
+                                           their frames (``outputs.clips``)
     manifest.json, manifest.csv            every image (once) and every pair (by its images' ids);
                                            with ``[viewing]``, each image's size in degrees
     pairs.csv                              per pair: how and where its two images differ (FLIP too)
+    clips.csv, clip_pairs.csv              each clip's video once, each clip pair by reference
     exports/                               what experiment software reads, paths relative to
                                            each file: per list (all, A, B) a PsychoPy
                                            conditions file, a jsPsych timeline and a ready
@@ -32,6 +35,7 @@ import shutil
 
 from fxgen.errors import InputError
 from fxgen.fileio import file_sha256
+from outputs.clips import CLIPS_DIR
 from outputs.exports import (
     EXPORTS_DIR,
     image_size,
@@ -114,9 +118,10 @@ class StudyFolder:
             shutil.rmtree(self.path, ignore_errors=True)
 
     def _remove_owned(self) -> None:
-        for name in ("manifest.json", "manifest.csv", "pairs.csv", "index.html", "run.json"):
+        for name in ("manifest.json", "manifest.csv", "pairs.csv", "clips.csv",
+                     "clip_pairs.csv", "index.html", "run.json"):
             (self.path / name).unlink(missing_ok=True)
-        for sub in ("stimuli", "exports", STATE_DIR):
+        for sub in ("stimuli", CLIPS_DIR, "exports", STATE_DIR):
             shutil.rmtree(self.path / sub, ignore_errors=True)
 
     # -- finished stimuli --------------------------------------------------------------------
@@ -153,7 +158,8 @@ class StudyFolder:
     # -- the files an experiment reads -------------------------------------------------------
 
     def write_summary(self, *, description: str, spec: dict, images: list[dict],
-                      pairs: list[dict], run: dict, photographs=()) -> None:
+                      pairs: list[dict], run: dict, photographs=(), clips=(),
+                      clip_pairs=()) -> None:
         """The manifests, the experiment files (:func:`outputs.exports.write_exports`: a
         conditions file, a timeline and a ready page per list of the ``spec``'s ``[design]``,
         norming pages, a codebook; ``photographs`` add the realism task), the gallery and
@@ -162,35 +168,52 @@ class StudyFolder:
         With the ``spec``'s ``viewing`` table (``[viewing]``), each image row gets its size in
         degrees of visual angle (``width_deg``, ``height_deg``, after its ``resolution``) and
         ``manifest.json`` the table; the experiment files get the sizes too. Without it (or
-        with ``viewing`` None) nothing of that is written."""
+        with ``viewing`` None) nothing of that is written.
+
+        ``clips`` and ``clip_pairs`` (:func:`outputs.clips.make_clips`, their videos in
+        ``clips/`` already) go into ``manifest.json``, ``clips.csv`` and ``clip_pairs.csv``, the
+        experiment files (a video trial per clip) and the gallery; the frames' pairs (those with
+        a ``clip``) are in ``pairs.csv`` but are no trials."""
         viewing = viewing_of(spec.get("viewing"))
         if viewing is None:
             spec = {k: v for k, v in spec.items() if k != "viewing"}
             stated = {}
         else:
             images = [_with_size(im, viewing) for im in images]
+            clips = [_with_size(c, viewing) for c in clips]
             stated = {"viewing": viewing.model_dump(mode="json", exclude_none=True)}
+        clips, clip_pairs = list(clips), list(clip_pairs)
+        videos = {"clips": clips, "clip_pairs": clip_pairs} if clips else {}
         write_json(self.path / "manifest.json", {
             "study": self.study, "description": description, **stated, "spec": spec,
-            "images": images, "pairs": pairs})
+            "images": images, "pairs": pairs, **videos})
         write_text(self.path / "manifest.csv", csv_text(images))
         write_text(self.path / "pairs.csv", csv_text(pairs))
+        for name, rows in (("clips.csv", clips), ("clip_pairs.csv", clip_pairs)):
+            if rows:
+                write_text(self.path / name, csv_text(rows))
+            else:
+                (self.path / name).unlink(missing_ok=True)
         by_id = {im["image_id"]: im for im in images}
         # The study's [[vary]] factors are columns too; its [design] makes the lists.
         factors = [v["name"] for v in spec.get("vary", ()) if isinstance(v, dict) and "name" in v]
         trials = study_trials(images, pairs, stimuli=self.stimuli.name, factors=factors,
-                              design=spec.get("design"), viewing=viewing)
+                              design=spec.get("design"), viewing=viewing, clips=clips,
+                              clip_pairs=clip_pairs, clips_dir=CLIPS_DIR)
         exported = write_exports(self.path, trials, study=self.study, description=description,
-                                 factors=factors, photographs=photographs,
+                                 factors=(["clip"] if clips else []) + factors,
+                                 photographs=photographs,
                                  record=self.state / "exports.json", viewing=viewing)
         pages = [f"{EXPORTS_DIR}/{name}" for name in exported if name.endswith(".html")]
         write_text(self.path / "index.html",
-                   _gallery(self.study, description, pairs, by_id, pages=pages))
+                   _gallery(self.study, description, [p for p in pairs if not p.get("clip")],
+                            by_id, pages=pages, clips=clips, clip_pairs=clip_pairs))
         write_json(self.path / "run.json", {
             "study": self.study,
             "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
                         "python": platform.python_version()},
-            **run, "images": len(images), "pairs": len(pairs)})
+            **run, "images": len(images), "pairs": len(pairs),
+            **({"clips": len(clips), "clip_pairs": len(clip_pairs)} if clips else {})})
 
 
 def _with_size(row: dict, viewing) -> dict:
@@ -209,12 +232,30 @@ def _with_size(row: dict, viewing) -> dict:
 
 
 def _gallery(study: str, description: str, pairs: list[dict], by_id: dict, *,
-             pages=()) -> str:
-    """A self-contained HTML page: every pair side by side with its factors and differences,
-    and links to the experiment ``pages`` (paths from the study folder)."""
+             pages=(), clips=(), clip_pairs=()) -> str:
+    """A self-contained HTML page: every pair side by side with its factors and differences
+    (every clip pair as its two videos, playing in a loop), and links to the experiment
+    ``pages`` (paths from the study folder)."""
     e = html.escape
     links = " · ".join(f"<a href='{e(p)}'>{e(p.rsplit('/', 1)[-1])}</a>" for p in pages)
     rows = []
+    clip_by_id = {c["clip_id"]: c for c in clips}
+
+    def video(c: dict, alt: str) -> str:
+        return (f"<video autoplay loop muted playsinline title='{alt}'>"
+                f"<source src='{CLIPS_DIR}/{e(c['webm'])}' type='video/webm'>"
+                f"<source src='{CLIPS_DIR}/{e(c['mp4'])}' type='video/mp4'></video>")
+
+    for cp in clip_pairs:
+        w, wo = clip_by_id[cp["with_clip"]], clip_by_id[cp["without_clip"]]
+        rows.append(
+            "<figure>"
+            f"<div class='pair'>{video(w, 'with tear')}{video(wo, 'without tear')}</div>"
+            f"<figcaption><b>{e(str(cp['face_label']))}</b> · {e(str(cp['expressions']))} · "
+            f"{e(str(cp['tears']))} · clip {e(cp['clip'])}: {cp['start_s']:g} to "
+            f"{cp['end_s']:g} s, {cp['frames']} frames at {cp['fps']:g} fps<br>tear up to "
+            f"{cp['tear_pixels_max']:.0f} px, seen in {cp['frames_with_tear_seen']} frames · "
+            f"clip pair {e(cp['clip_pair_id'])}</figcaption></figure>")
     for p in pairs:
         with_png, without_png = by_id[p["with_image"]]["png"], by_id[p["without_image"]]["png"]
         rows.append(
@@ -229,9 +270,10 @@ def _gallery(study: str, description: str, pairs: list[dict], by_id: dict, *,
         f"<title>{e(study)}</title><style>"
         "body{font:14px system-ui,sans-serif;margin:1.5em;background:#222;color:#ddd}"
         "figure{display:inline-block;margin:0 1em 1.5em 0;vertical-align:top}"
-        ".pair img{width:256px;height:auto;margin-right:2px;image-rendering:auto}"
+        ".pair img,.pair video{width:256px;height:auto;margin-right:2px;image-rendering:auto}"
         "figcaption{max-width:520px}a{color:#9cf}</style></head><body>"
         f"<h1>{e(study)}</h1><p>{e(description)}</p>"
-        f"<p>{len(pairs)} pairs; in each, left: with the tear, right: without.</p>"
+        f"<p>{len(pairs)} pairs" + (f" and {len(clip_pairs)} clip pairs" if clip_pairs else "")
+        + "; in each, left: with the tear, right: without.</p>"
         + (f"<p>Run in a browser, from disk: {links}</p>" if links else "")
         + "".join(rows) + "</body></html>\n")

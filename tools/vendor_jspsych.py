@@ -47,6 +47,12 @@ PACKAGES = (
     ("@jspsych/plugin-image-button-response", "2.2.0",
      "sha512-Hw1FW/6G8YzOtbBAYV6PCed/5vNL6CHDLJOST/m/PGEoGadqGyaC62soeRdYZy4kGwKjsoAyHmj1FXSJSsukyg==",
      "plugin-image-button-response.js"),
+    ("@jspsych/plugin-video-keyboard-response", "2.2.0",
+     "sha512-1ckE3rjfUfqf4AVNFr6/v23NDvfyKuy2LKRTwi15VTR+zPbPcRnmYQ6VlHlL/2zdI3fBGPayst4Twb+LHYPCOg==",
+     "plugin-video-keyboard-response.js"),
+    ("@jspsych/plugin-video-button-response", "2.1.1",
+     "sha512-UqapyxGqqNXi4kXFXOW8ad/3xuPyYyTGkTGfkhDcEljntH9R5CUp4OnErqhgCtJ7RvA0/gRgxUxJHglZqdEsrQ==",
+     "plugin-video-button-response.js"),
 )
 
 #: An ``@font-face { ... }`` rule (they hold no nested braces).

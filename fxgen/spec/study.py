@@ -34,11 +34,90 @@ from fxgen.spec._base import (Integer, Model, Seed, merge, preset_path, read_tom
 from fxgen.spec.stimulus import ResolvedStimulus, StimulusSpec, resolve
 from fxgen.spec.tear import DripTear, PoolTear, ShedTear
 
-__all__ = ["Design", "Factors", "Matching", "NoiseBudget", "StudySpec", "StudyStimulus", "Vary", "Viewing", "counterbalance",
+__all__ = ["Clip", "Design", "Factors", "Matching", "NoiseBudget", "StudySpec", "StudyStimulus",
+           "Vary", "Viewing", "clip_pair_id", "clip_video_id", "counterbalance", "design_units",
            "expand", "load_study", "resolve_study", "visual_angle_deg"]
 
 #: Stimulus keys that are factors of a study, never part of its base.
 FACTOR_KEYS = ("face", "expressions", "tears", "times")
+
+
+#: Most frames one clip may have.
+MAX_CLIP_FRAMES = 600
+#: Highest frame rate of a clip.
+MAX_CLIP_FPS = 120.0
+
+
+class Clip(Model):
+    """A time level that is a clip: the stimulus from ``clip[0]`` to ``clip[1]`` seconds at
+    ``fps`` frames per second (``{ clip = [0.0, 2.0], fps = 12 }`` among ``[factors] times``).
+
+    Every frame is an image of the study like any other (with and without the tear, rendered
+    once, in the manifest and ``pairs.csv``); the clip's pair is two videos of those frames,
+    the with-tear and the without-tear one (:mod:`outputs.clips`).
+
+    Attributes
+    ----------
+    clip : (float, float)
+        Its first and last time, in seconds (the last is a frame where it lies on the frame
+        grid, within 1e-9 frames).
+    fps : float
+        Frames per second (of the rendering and of the videos).
+    label : str, optional
+        Its name in tables and file names (default ``clip<start>-<end>s``).
+    """
+
+    clip: tuple[float, float]
+    fps: Annotated[float, Field(gt=0.0, le=MAX_CLIP_FPS)] = 12.0
+    label: str | None = None
+
+    @field_validator("clip")
+    @classmethod
+    def _range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        start, end = v
+        if not (math.isfinite(start) and math.isfinite(end)):
+            raise ValueError("the clip's start and end must be finite seconds")
+        if not end > start:
+            raise ValueError(f"expected [start, end] with end > start, got [{start:g}, {end:g}]")
+        return v
+
+    @field_validator("label")
+    @classmethod
+    def _label(cls, v: str | None) -> str | None:
+        if v is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.+=-]*", v):
+            raise ValueError(f"{v!r}: use letters, digits and '_.+=-' (it names files)")
+        return v
+
+    @model_validator(mode="after")
+    def _frames(self) -> Clip:
+        n = self.frame_count
+        if n < 2:
+            raise ValueError(f"[{self.clip[0]:g}, {self.clip[1]:g}] s at {self.fps:g} fps is "
+                             f"{n} frame: a clip needs at least 2 (a longer range or a higher "
+                             "fps)")
+        if n > MAX_CLIP_FRAMES:
+            raise ValueError(f"[{self.clip[0]:g}, {self.clip[1]:g}] s at {self.fps:g} fps is {n} "
+                             f"frames, more than {MAX_CLIP_FRAMES}")
+        return self
+
+    @property
+    def frame_count(self) -> int:
+        return math.floor((self.clip[1] - self.clip[0]) * self.fps + 1e-9) + 1
+
+    @property
+    def frame_times(self) -> tuple[float, ...]:
+        """Each frame's time: ``start + i / fps`` (rounded to 1e-9 s, so that a frame and a
+        still time written alike are the same time)."""
+        return tuple(round(self.clip[0] + i / self.fps, 9) for i in range(self.frame_count))
+
+    @property
+    def name(self) -> str:
+        return self.label or f"clip{self.clip[0]:g}-{self.clip[1]:g}s"
+
+    @property
+    def duration_s(self) -> float:
+        """How long the video plays: frames / fps."""
+        return self.frame_count / self.fps
 
 
 class Factors(Model):
@@ -50,7 +129,9 @@ class Factors(Model):
     expressions: tuple[tuple[str | dict[str, Any], ...], ...] = ((),)
     #: Tear lists (each a list of tear presets or tear tables).
     tears: tuple[tuple[str | dict[str, Any], ...], ...]
-    times: tuple[float, ...] = (1.0,)
+    #: Times in seconds (each a pair of images) and clips (``{ clip = [start, end], fps }``,
+    #: each a pair of videos, :class:`Clip`).
+    times: tuple[float | Clip, ...] = (1.0,)
 
     @field_validator("faces", "expressions", "tears", "times")
     @classmethod
@@ -58,6 +139,38 @@ class Factors(Model):
         if not v:
             raise ValueError("give at least one level")
         return v
+
+    @field_validator("times")
+    @classmethod
+    def _distinct_times(cls, v):
+        stills = [t for t in v if not isinstance(t, Clip)]
+        if any(not math.isfinite(t) for t in stills):
+            raise ValueError("times must be finite numbers of seconds")
+        if len(set(stills)) != len(stills):
+            raise ValueError("a time is given twice")
+        names = [c.name for c in v if isinstance(c, Clip)]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"two clips are named {dup[0]!r}: give them different 'label's")
+        return v
+
+    @property
+    def still_times(self) -> tuple[float, ...]:
+        """The times that are pairs of images, in the order given."""
+        return tuple(float(t) for t in self.times if not isinstance(t, Clip))
+
+    @property
+    def clips(self) -> tuple[Clip, ...]:
+        return tuple(t for t in self.times if isinstance(t, Clip))
+
+    @property
+    def render_times(self) -> tuple[float, ...]:
+        """Every time an image is rendered at: the still times and every clip's frames, once
+        each, in increasing order."""
+        times = set(self.still_times)
+        for c in self.clips:
+            times.update(c.frame_times)
+        return tuple(sorted(times))
 
     @field_validator("tears")
     @classmethod
@@ -191,7 +304,13 @@ _RESERVED_COLUMNS = frozenset({
     "failed_images", "failed_audio", "failed_video", "phase", "trial_number", "study", "page",
     "participant", "order_seed", "fxgen_version", "jspsych_version", "started",
     "image_natural_width", "image_natural_height", "sadness", "judgement",
-    "judged_source"})
+    "judged_source",
+    # clips: their manifest rows, their trial rows and the pages' data about them
+    "clip", "clip_code", "clip_id", "clip_pair_id", "with_clip", "without_clip", "webm", "mp4",
+    "movie", "frames_dir", "webm_sha256", "mp4_sha256", "start_s", "end_s", "fps", "frames",
+    "duration_s", "frame_images", "frame_pairs", "tear_pixels_max", "frames_with_tear_seen",
+    "webm_max_abs_diff_outside_diff_mask", "mp4_max_abs_diff_outside_diff_mask",
+    "stimulus_kind", "webm_file", "movie_file", "video_natural_width", "video_natural_height"})
 
 
 def _value_label(x) -> str:
@@ -402,7 +521,7 @@ class NoiseBudget(Model):
 
 
 def counterbalance(pairs: list[tuple[str, str, str]], design: Design, *,
-                   where: str = "study") -> dict[str, list[tuple[str, str]]]:
+                   where: str = "study", links=()) -> dict[str, list[tuple[str, str]]]:
     """The lists of a design: list name -> [(pair id, "with" or "without"), ...] in the pairs'
     order, each ``design.repetitions`` times. ``pairs``: (pair id, with-tear image id,
     without-tear image id) each.
@@ -412,7 +531,9 @@ def counterbalance(pairs: list[tuple[str, str, str]], design: Design, *,
     at an even position puts its with-tear images in list A and its without-tear images in B,
     the next the other way round. No list then holds both images of any pair. Where that does
     not give both lists as many with-tear images (an odd number of groups of equal size), the
-    design cannot counterbalance: :class:`InputError` naming ``design.lists``.
+    design cannot counterbalance: :class:`InputError` naming ``design.lists``. ``links``: more
+    (id, id) that belong to one group (:func:`design_units`: a clip's videos and its stimulus's
+    images).
     """
     reps = design.repetitions
     if design.lists == "all":  # (None is taken as latin here: the caller decides)
@@ -429,6 +550,8 @@ def counterbalance(pairs: list[tuple[str, str, str]], design: Design, *,
 
     for _, w, wo in pairs:
         parent[root(w)] = root(wo)
+    for a, b in links:
+        parent[root(a)] = root(b)
     order: dict[str, int] = {}
     for _, w, _ in pairs:
         order.setdefault(root(w), len(order))
@@ -623,7 +746,7 @@ def expand(study: StudySpec, base_dir: Path | None = None,
     for (fi, face), (ei, expr), (ti, tears), cell in itertools.product(
             enumerate(f.faces), enumerate(f.expressions), enumerate(f.tears), cells):
         spec = {**study.base, "face": dict(face), "expressions": list(expr), "tears": list(tears),
-                "times": list(f.times)}
+                "times": list(f.render_times)}
         factors, tear_factors, vary_levels = {}, {}, {}
         duplicate = False
         for factor, i in cell:
@@ -655,11 +778,64 @@ def expand(study: StudySpec, base_dir: Path | None = None,
 
 @dataclass(frozen=True)
 class StudyStimulus:
-    """One stimulus of a study: its factor levels and the resolved stimulus."""
+    """One stimulus of a study: its factor levels and the resolved stimulus, the times at
+    which it is a pair of images (``still_times``; None: every time it is rendered at) and its
+    clips (each a pair of videos of frames among its times)."""
 
     index: int
     levels: dict
     stimulus: ResolvedStimulus
+    still_times: tuple[float, ...] | None = None
+    clips: tuple[Clip, ...] = ()
+
+    @property
+    def pair_times(self) -> tuple[float, ...]:
+        """The times whose pairs are trials (the still times)."""
+        return self.stimulus.times if self.still_times is None else self.still_times
+
+    def clip_frames(self, clip: Clip) -> list[tuple[float, str, str]]:
+        """A clip's frames: (time, with-tear image id, without-tear image id) each."""
+        s = self.stimulus
+        return [(t, s.image_id(t, True), s.image_id(t, False)) for t in clip.frame_times]
+
+
+def clip_video_id(frame_ids, fps: float, exposure_ev: float | None, encoding: str) -> str:
+    """The id of a clip's video: a hash of its frames' image ids in order, its frame rate, the
+    display exposure its frames are shown at and how it is encoded."""
+    return stable_hash({"frames": list(frame_ids), "fps": float(fps),
+                        "exposure_ev": None if exposure_ev is None else round(float(exposure_ev), 6),
+                        "encoding": encoding})
+
+
+def clip_pair_id(with_clip: str, without_clip: str) -> str:
+    """The id of a clip pair: a hash of its two videos' ids."""
+    return stable_hash({"with_clip": with_clip, "without_clip": without_clip})
+
+
+def design_units(stimuli: list[StudyStimulus], clip_ids=None) -> tuple[list, list]:
+    """What a design counterbalances: (pairs, links). ``pairs``: (pair id, with id, without id)
+    for every still pair and every clip pair (``clip_ids``: (stimulus index, clip name) ->
+    (with-clip id, without-clip id); default, ids from the frames alone); ``links``: (id, id)
+    that must fall in one group of :func:`counterbalance`: a clip's with-tear video with the
+    stimulus's with-tear still images and its frames, and the same without, so that no list
+    shows one stimulus with its tear in a clip and without it in a still (or the other way)."""
+    pairs, links = [], []
+    for item in stimuli:
+        s = item.stimulus
+        stills = [(s.pair_id(t), s.image_id(t, True), s.image_id(t, False))
+                  for t in item.pair_times]
+        pairs += stills
+        for clip in item.clips:
+            frames = item.clip_frames(clip)
+            if clip_ids is None:
+                w = clip_video_id([f[1] for f in frames], clip.fps, None, "design")
+                wo = clip_video_id([f[2] for f in frames], clip.fps, None, "design")
+            else:
+                w, wo = clip_ids[(item.index, clip.name)]
+            pairs.append((clip_pair_id(w, wo), w, wo))
+            links += [(w, f[1]) for f in frames] + [(wo, f[2]) for f in frames]
+            links += [(w, p[1]) for p in stills]
+    return pairs, links
 
 
 def resolve_study(path, *, overrides: dict | None = None,
@@ -684,11 +860,11 @@ def resolve_study(path, *, overrides: dict | None = None,
                          *(f"{n}-{v}" for n, v in extra.items())])
         stim = resolve(spec, base_dir=base_dir, source=where, name=name,
                        face_fingerprint=face_fingerprint, labels=labels)
-        out.append(StudyStimulus(k, levels, stim))
+        out.append(StudyStimulus(k, levels, stim, still_times=study.factors.still_times,
+                                 clips=study.factors.clips))
     # every pair is known now: a design asked for that cannot counterbalance fails before any
     # render
     if study.design.lists == "latin":
-        counterbalance([(s.stimulus.pair_id(t), s.stimulus.image_id(t, True),
-                         s.stimulus.image_id(t, False))
-                       for s in out for t in study.factors.times], study.design, where=str(path))
+        pairs, links = design_units(out)
+        counterbalance(pairs, study.design, where=str(path), links=links)
     return study, out

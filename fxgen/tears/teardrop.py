@@ -325,6 +325,17 @@ def _near_patch(face: Face, pts: np.ndarray, reach: float) -> SkinPatch:
     return SkinPatch(verts, face.skin.faces, crop_faces(verts, face.skin.faces, lo, hi))
 
 
+def _skin_reaches(face: Face, pts: np.ndarray, reach: float) -> bool:
+    """Whether the skin reaches ``pts`` (some lies on or outside it): False where no skin
+    triangle comes within ``reach`` mm of their box (a drop fallen clear of the face)."""
+    verts = np.asarray(face.skin.vertices, dtype=np.float64)
+    lo, hi = pts.min(axis=0) - reach, pts.max(axis=0) + reach
+    ids = crop_faces(verts, face.skin.faces, lo, hi)
+    if len(ids) == 0:
+        return False
+    return bool(SkinPatch(verts, face.skin.faces, ids).signed_distance(pts).min() <= 0.0)
+
+
 def _margin_hang(face: Face, spec: DripTear, at: float):
     """Hang point (3,) and axis (3,) of a drop on the lower lid margin.
 
@@ -376,8 +387,13 @@ def _margin_hang(face: Face, spec: DripTear, at: float):
 def _rest_on_skin(face: Face, verts: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """``verts`` with each one that lies deeper than ``DROP_EMBED_MM`` inside the skin moved
     toward its ring's centre (on the drop's axis, outside the skin) until it is that deep: the
-    drop's back rests against the skin. Each ring stays star-shaped about its centre."""
-    patch = _near_patch(face, verts, 3.0)
+    drop's back rests against the skin. Each ring stays star-shaped about its centre. A drop
+    that no skin comes near (fallen clear of the face) is left as it is."""
+    skin = np.asarray(face.skin.vertices, dtype=np.float64)
+    ids = crop_faces(skin, face.skin.faces, verts.min(axis=0) - 3.0, verts.max(axis=0) + 3.0)
+    if len(ids) == 0:
+        return verts
+    patch = SkinPatch(skin, face.skin.faces, ids)
     sd = patch.signed_distance(verts)
     bad = np.flatnonzero(sd < -DROP_EMBED_MM)
     if not len(bad):
@@ -445,7 +461,7 @@ def _margin_state(face: Face, spec: DripTear, time: float, at: float) -> DripSta
         # it slides down the lid resting on the skin, and is gone where the skin bulges into
         # its axis (it meets the cheek and would run from there)
         axis, _ = _axis_points(spec, t, hang, fall, g)
-        exists = bool(_near_patch(face, axis, 3.0).signed_distance(axis).min() > 0.0)
+        exists = not _skin_reaches(face, axis, 3.0)
     return DripState(t, hang, fall, attached, exists, g)
 
 

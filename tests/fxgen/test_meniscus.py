@@ -273,3 +273,22 @@ def test15_the_pool_swells_as_it_rises_and_its_bulge_is_bounded(face):
         tear_from_dict({"kind": "pool", "full_height_mm": 0.6, "full_bulge_mm": 0.4}, where="x.toml")
     with pytest.raises(InputError, match="bulge"):
         meniscus_mesh(face, "l", 0.4, bulge_mm=0.3)
+
+
+def test14_a_drop_fallen_clear_of_the_face_falls_on_until_it_leaves_the_picture(face):
+    """After it lets go, a lid-hung drop slides down the lid; once it has fallen past the
+    cheek, no skin is near it, and it falls on freely (it used to be an error: 'the skin has
+    no triangles near the requested feature'), until ``fall_limit_mm``."""
+    drip = load_tear("drip_left")
+    d = drip.drop
+    det = drip.timing.onset + d.detach_after_s
+    clear = det + 0.2  # 196 mm below where it hung: below the chin
+    st = drip_state(face, drip, clear)
+    assert st.on_margin and not st.attached and st.exists
+    np.testing.assert_allclose(st.fall_mm, 0.5 * 9810.0 * 0.2**2, rtol=1e-3)
+    mesh = place_teardrop(face, drip, clear)
+    _closed(mesh)
+    assert np.asarray(mesh.vertices)[:, 1].max() < face.skin.vertices[:, 1].min() + 60.0
+    FrameSource(face, tears=[drip]).at(clear).check_tears()
+    gone = det + np.sqrt(2.0 * d.fall_limit_mm / 9810.0) + 0.01
+    assert place_teardrop(face, drip, gone) is None

@@ -5,6 +5,7 @@ rendered image, a rendered pair read back)."""
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -130,3 +131,28 @@ def read_pair(result, k: int = 0):
     w, hw = images.read_exr(w_exr)
     o, ho = images.read_exr(o_exr)
     return (np.stack([w[c] for c in "RGBA"], -1), np.stack([o[c] for c in "RGBA"], -1), w, o, hw, ho)
+
+
+def two_drop_study(tmp_path, face: Face, *, name: str = "tiny",
+                   description: str = "two drops on an egg", times: str = "[0.0]",
+                   extra: str = "", filename: str = "study.toml") -> Path:
+    """A study file on the egg ``face``: two stimuli, each one drop mesh (tear ``drop``) in
+    front of it, seen by :data:`CLOSE_CAMERA` at 32 x 32 pixels, 4 spp, at ``times`` (TOML);
+    ``extra`` TOML is appended (a ``[design]``, ``[[vary]]`` tables)."""
+    import json
+
+    a = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "a.ply")
+    b = write_mesh(drop_in_front(face, -12.0, -4.0, radius=3.0), tmp_path / "b.ply")
+    cam = ", ".join(f"{k} = {json.dumps(v)}" for k, v in CLOSE_CAMERA.items())
+    path = Path(tmp_path) / filename
+    path.write_text(f"""
+name = "{name}"
+description = "{description}"
+[base]
+camera = {{ {cam} }}
+render = {{ resolution = [32, 32], spp = 4 }}
+[factors]
+tears = [ [{{ kind = "mesh", name = "drop", path = "{a}" }}], [{{ kind = "mesh", name = "drop", path = "{b}" }}] ]
+times = {times}
+{extra}""")
+    return path

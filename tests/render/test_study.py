@@ -7,28 +7,14 @@ import re
 
 import pytest
 
-from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, write_mesh
+from _stand_ins import egg, two_drop_study
 from cli.jobs import run_study
 from fxgen.errors import InputError
 from fxgen.spec.study import expand, load_study
 
 
 def _study(tmp_path, face, extra=""):
-    a = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "a.ply")
-    b = write_mesh(drop_in_front(face, -12.0, -4.0, radius=3.0), tmp_path / "b.ply")
-    cam = ", ".join(f"{k} = {json.dumps(v)}" for k, v in CLOSE_CAMERA.items())
-    path = tmp_path / "study.toml"
-    path.write_text(f"""
-name = "tiny"
-description = "two drops on an egg"
-[base]
-camera = {{ {cam} }}
-render = {{ resolution = [32, 32], spp = 4 }}
-[factors]
-tears = [ [{{ kind = "mesh", name = "drop", path = "{a}" }}], [{{ kind = "mesh", name = "drop", path = "{b}" }}] ]
-times = [0.0]
-{extra}""")
-    return path
+    return two_drop_study(tmp_path, face, extra=extra)
 
 
 @pytest.fixture(scope="module")
