@@ -191,3 +191,29 @@ def test08_a_clip_only_study_has_no_still_trials(tmp_path, face, variant):
     assert info["pairs"] == 4 and info["clip_pairs"] == 2
     assert not (out / "exports" / "psychopy_conditions_all.csv").exists()
     assert len(_csv(out / "exports" / "psychopy_movies_all.csv")) == 3
+
+
+def test09_with_matching_a_clip_has_one_exposure_its_first_without_frames(tmp_path, face,
+                                                                          variant):
+    """[matching]: every frame of a clip is shown at the exposure matched on its first
+    without-tear frame (no flicker), both videos of the pair alike; the frames are the EXRs
+    at that exposure."""
+    path = _clip_study(tmp_path, face, "[{ clip = [0.0, 0.1], fps = 10 }]",
+                       '[design]\nlists = "all"\n[matching]\nface_luminance = 0.2\n')
+    out = tmp_path / "out"
+    run_study(path, out, face=face)
+    m = json.loads((out / "manifest.json").read_text())
+    images = {r["image_id"]: r for r in m["images"]}
+    for c in m["clips"]:
+        first = images[c["frame_images"].split("+")[0]]
+        if c["tear"] == "without":
+            assert c["exposure_ev"] == pytest.approx(first["exposure_ev"], abs=1e-4)
+        frames = sorted((out / "clips" / c["frames_dir"]).glob("frame_*.png"))
+        for png, image_id in zip(frames, c["frame_images"].split("+")):
+            chans, _ = image_files.read_exr(out / "stimuli" / images[image_id]["exr"])
+            rgba = np.stack([chans[k] for k in "RGBA"], axis=-1)
+            shown = image_files.display_codes(rgba, background=(0.18, 0.18, 0.18),
+                                              exposure_ev=c["exposure_ev"], bits=8)
+            assert np.abs(image_files.read_png(png)[..., :3].astype(int) - shown).max() <= 1
+    evs = {c["exposure_ev"] for c in m["clips"]}
+    assert len(evs) == 1  # one exposure for the pair (the egg's frames are all alike)
