@@ -20,6 +20,9 @@ it (Markdown and JSON) in ``results/bench/``.
   procedural head.
 * ``water``: the shed tear at t = 1 s against dry skin, inside its mask: mean luminance and
   brightest-1 % ratios (:mod:`cli.bench_water`).
+* ``noise``: noise per second on the eye close-up (``scenes/stimuli/drip_closeup_pair.toml``,
+  384 x 384): relative RMSE on the skin against render time, by how next-event estimation
+  picks a light and by sampler (:mod:`cli.bench_noise`).
 * ``study``: the example study ``scenes/studies/tears_closeup.toml`` at its own settings and at
   128 x 128, 9 spp: wall time, Mitsuba's render time and share, images per minute, the
   harness's time by stage (:mod:`cli.bench_study`).
@@ -55,7 +58,8 @@ DEFORM_FRAMES: int = 40
 
 
 def add_arguments(p) -> None:
-    p.add_argument("which", choices=("render", "deform", "memory", "face", "water", "study"),
+    p.add_argument("which", choices=("render", "deform", "memory", "face", "water", "study",
+                                     "noise"),
                    help="which benchmark")
     p.add_argument("--out", type=Path, default=Path("results/bench"), help="where the tables go")
     p.add_argument("--quick", action="store_true",
@@ -79,6 +83,10 @@ def run(args) -> int:
         from cli.bench_water import water_bench
 
         water_bench(args.out, quick=args.quick)
+    elif args.which == "noise":  # cli/bench_noise.py: noise per second by light sampling, sampler
+        from cli.bench_noise import noise_bench
+
+        noise_bench(args.out, quick=args.quick)
     elif args.which == "memory":
         rss = memory_bench(args.out, args.frames)
         print(f"RSS {rss[min(5, len(rss) - 1)]:.0f} MiB at frame 5, {rss[-1]:.0f} MiB at frame "

@@ -182,6 +182,16 @@ def _tear_set(job: Job) -> tuple:
     return tuple(t.label for t in job.stimulus.tears)
 
 
+def _unless_ctrl_c(err: BaseException) -> None:
+    """Re-raise ``err`` if Ctrl-C caused it (a KeyboardInterrupt inside ``mi.render`` comes
+    back as a RuntimeError): an interrupted study stops, it does not report the stimulus it was
+    rendering as failed."""
+    from cli.jobs import interrupted_by_user
+
+    if interrupted_by_user(err):
+        raise err
+
+
 def _error_text(err: BaseException) -> tuple[str, bool]:
     """A caught exception as (its message, whether it is bad input)."""
     if isinstance(err, InputError):
@@ -225,6 +235,7 @@ def iter_task(task: Task, *, keeper=None, faces=None, stages=None):
                 source = FrameSource.for_stimulus(job.stimulus, face)
             works[job.index] = (Renderer(job.stimulus, variant=task.variant), source)
         except Exception as err:  # reported with the stimulus; the others go on
+            _unless_ctrl_c(err)
             errors[job.index] = _error_text(err)
     without: dict = {}
     failed: dict = {}  # without-tear image id -> error
@@ -241,6 +252,7 @@ def iter_task(task: Task, *, keeper=None, faces=None, stages=None):
                     frame = source.at(t, tears=False)
                 without[image_id] = keeper.image(renderer, frame, with_tear=False)
             except Exception as err:
+                _unless_ctrl_c(err)
                 failed[image_id] = _error_text(err)
     yield part(None, without)
     _maybe_die()
@@ -263,6 +275,7 @@ def iter_task(task: Task, *, keeper=None, faces=None, stages=None):
                     frame.check_tears()
                 images[stim.image_id(t, True)] = keeper.image(renderer, frame, with_tear=True)
         except Exception as err:
+            _unless_ctrl_c(err)
             yield part(job.index, {}, _error_text(err))
             continue
         yield part(job.index, images)

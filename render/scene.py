@@ -63,25 +63,95 @@ def moment_dict(nested: dict) -> dict:
     return {"type": MOMENT_NAME, "nested": nested}
 
 
-def light_dicts(rig: LightRig) -> dict[str, dict]:
-    """Emitters of a rig: rectangles facing their targets, and the environment (an environment
-    map's file as the resolved stimulus names it: absolute, checked to be an HDR image)."""
+#: The least share of next-event samples any emitter gets under ``emitter_sampling =
+#: "contribution"`` (of an even split): an estimate that is too low never starves a light.
+MIN_EMITTER_SHARE = 0.25
+
+
+def _luminance(rgb) -> float:
+    r, g, b = (float(c) for c in rgb)
+    return 0.2126 * r + 0.7152 * g + 0.0722 * b
+
+
+def _envmap_mean(filename: str) -> float:
     import mitsuba as mi
+
+    return float(np.mean(np.asarray(mi.Bitmap(str(filename)).convert(
+        mi.Bitmap.PixelFormat.Y, mi.Struct.Type.Float32, srgb_gamma=False))))
+
+
+def emitter_weights(rig: LightRig, at, facing=None) -> dict[str, float]:
+    """Each emitter's next-event sampling weight (Mitsuba's ``sampling_weight``) under
+    ``emitter_sampling = "contribution"``: an estimate of the irradiance it gives at the point
+    ``at`` (the camera's target, mm) on a surface that faces ``facing`` (the direction to the
+    camera; None: each light), with nothing in the way.
+
+    A rectangle of luminance ``L`` and area ``A``, at distance ``d``, whose normal makes the
+    angle ``theta`` with the direction to ``at``: ``L A cos(theta) cos(phi) / d^2`` (the
+    small-source limit of its solid angle), ``phi`` the angle between ``facing`` and the
+    direction to the light (a light behind the face, a rim light, lights what the camera does
+    not see); the environment: ``pi L`` (a hemisphere of it; an environment map's mean
+    luminance times its scale). Each weight is at least :data:`MIN_EMITTER_SHARE` of the
+    mean, so every light keeps samples. Only the lights and the camera enter, never the
+    scene's shapes: the two images of a pair get the same weights, hence the same decisions
+    from the same random numbers.
+    """
+    at = np.asarray(at, float)
+    if facing is not None:
+        facing = np.asarray(facing, float) / np.linalg.norm(facing)
+    raw: dict[str, float] = {}
+    for light in rig.lights:
+        pos, tgt = np.asarray(light.position, float), np.asarray(light.target, float)
+        to = at - pos
+        d2 = float(to @ to)
+        normal = (tgt - pos) / np.linalg.norm(tgt - pos)
+        cos = max(float(normal @ to) / np.sqrt(d2), 0.0) if d2 > 0 else 1.0
+        if facing is not None and d2 > 0:
+            cos *= max(float(facing @ -to) / np.sqrt(d2), 0.0)
+        area = float(light.size_mm[0]) * float(light.size_mm[1])
+        raw[f"light_{light.name}"] = _luminance(light.radiance) * area * cos / max(d2, 1e-9)
+    env = rig.environment
+    if env is not None and env.kind == "constant":
+        raw["environment"] = np.pi * _luminance(env.radiance)
+    elif env is not None and env.kind == "envmap":
+        raw["environment"] = np.pi * float(env.scale) * _envmap_mean(env.filename)
+    if not raw:
+        return {}
+    mean = sum(raw.values()) / len(raw)
+    if mean <= 0.0:
+        return dict.fromkeys(raw, 1.0)
+    return {k: float(max(v, MIN_EMITTER_SHARE * mean) / mean) for k, v in raw.items()}
+
+
+def light_dicts(rig: LightRig, weights: dict[str, float] | None = None) -> dict[str, dict]:
+    """Emitters of a rig: rectangles facing their targets, and the environment (an environment
+    map's file as the resolved stimulus names it: absolute, checked to be an HDR image).
+    ``weights`` (:func:`emitter_weights`): each emitter's ``sampling_weight``; None: Mitsuba's
+    default, 1 for every emitter."""
+    import mitsuba as mi
+
+    def weighted(key: str, emitter: dict) -> dict:
+        if weights is not None and key in weights:
+            emitter = {**emitter, "sampling_weight": float(weights[key])}
+        return emitter
 
     out: dict[str, dict] = {}
     for light in rig.lights:
         sx, sy = light.size_mm
         to_world = _look_at(light.position, light.target, _up_for(light.position, light.target))
-        out[f"light_{light.name}"] = {
+        key = f"light_{light.name}"
+        out[key] = {
             "type": "rectangle",
             "to_world": to_world @ mi.ScalarTransform4f().scale([sx / 2.0, sy / 2.0, 1.0]),
-            "emitter": {"type": "area", "radiance": materials.rgb(light.radiance)},
+            "emitter": weighted(key, {"type": "area", "radiance": materials.rgb(light.radiance)}),
         }
     env = rig.environment
     if env is not None and env.kind == "constant":
-        out["environment"] = {"type": "constant", "radiance": materials.rgb(env.radiance)}
+        out["environment"] = weighted("environment", {
+            "type": "constant", "radiance": materials.rgb(env.radiance)})
     elif env is not None and env.kind == "envmap":
-        out["environment"] = {"type": "envmap", "filename": str(env.filename), "scale": env.scale}
+        out["environment"] = weighted("environment", {
+            "type": "envmap", "filename": str(env.filename), "scale": env.scale})
     return out
 
 
@@ -266,7 +336,10 @@ def scene_dict(camera: CameraPreset, rig: LightRig, settings: RenderSettings, sh
         "integrator": integrator,
         "sensor": sensor_dict(camera, settings),
     }
-    scene.update(light_dicts(rig))
+    weights = (emitter_weights(rig, camera.target,
+                               np.asarray(camera.origin, float) - np.asarray(camera.target, float))
+               if getattr(settings, "emitter_sampling", "uniform") == "contribution" else None)
+    scene.update(light_dicts(rig, weights))
     scene.update(shapes)
     return scene
 

@@ -158,7 +158,7 @@ def test05_a_folder_belongs_to_one_study(files, tmp_path, capsys):
 
 @pytest.mark.parametrize("args, words", [
     (["--resolution", "100000x100000"], "--resolution 100000x100000 (key 'render.resolution')"),
-    (["--spp", "8"], "--spp 8 (key 'render.spp'): the stratified sampler needs a square"),
+    (["--spp", "8"], "--spp 8 (key 'render.spp'): the multijitter sampler needs a square"),
     (["--times", "nan"], "--times (key 'times'): times must be finite"),
     (["--variant", "llvm_rgb"], "unknown variant 'llvm_rgb'"),
 ])

@@ -132,6 +132,10 @@ class RenderSettings(Model):
     resolution: tuple[PositiveInt, PositiveInt] = (512, 512)
     sampler: Literal["independent", "stratified", "multijitter", "ldsampler"] = "stratified"
     spp: Integer = Field(default=64, gt=0, le=MAX_SPP)
+    #: How next-event estimation picks a light: ``uniform`` (Mitsuba's default, each emitter
+    #: alike) or ``contribution`` (in proportion to an estimate of the irradiance each gives
+    #: at the camera's target, :func:`render.scene.emitter_weights`).
+    emitter_sampling: Literal["uniform", "contribution"] = "uniform"
     #: ``tearpath`` (:mod:`render.integrator`): ``path`` with shadow rays that see through tears.
     integrator: Literal["path", "volpath", "tearpath"] = "path"
     max_depth: Integer = Field(default=8, ge=1, le=1024)
@@ -165,6 +169,8 @@ class RenderSettings(Model):
         data = handler(self)
         if not self.variance:
             data.pop("variance", None)
+        if self.emitter_sampling == "uniform":  # as before the setting: the same ids
+            data.pop("emitter_sampling", None)
         return data
 
     @field_validator("resolution")

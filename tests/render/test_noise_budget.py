@@ -196,12 +196,12 @@ def test07_bad_noise_tables_are_refused_naming_the_key(tmp_path, face, noise, ke
 
 def test08_candidates_the_sampler_cannot_take_are_refused_before_anything_renders(tmp_path,
                                                                                  face):
-    # candidates that are not squares (8, 32, 128) with the default stratified sampler; the
+    # candidates that are not squares (8, 32, 128) with the default multijitter sampler; the
     # default candidates are all squares
     path = _study(tmp_path, face, "flip_max = 0.05\ncandidates = [4, 8, 16, 32, 64, 128, 256]",
                   drops=DROPS[:1])
     study, stimuli = resolve_study(path, face_fingerprint=face.fingerprint())
-    assert stimuli[0].stimulus.settings.sampler == "stratified"
+    assert stimuli[0].stimulus.settings.sampler == "multijitter"
     with pytest.raises(InputError, match=r"key 'noise.candidates': 8, 32, 128 spp .*square"):
         choose_spp(study, stimuli, face=face)
     default = _study(tmp_path, face, "flip_max = 0.05", drops=DROPS[:1])
