@@ -114,7 +114,13 @@ def emitter_weights(rig: LightRig, at, facing=None) -> dict[str, float]:
     if env is not None and env.kind == "constant":
         raw["environment"] = np.pi * _luminance(env.radiance)
     elif env is not None and env.kind == "envmap":
-        raw["environment"] = np.pi * float(env.scale) * _envmap_mean(env.filename)
+        try:
+            raw["environment"] = np.pi * float(env.scale) * _envmap_mean(env.filename)
+        except RuntimeError:  # not readable here (a path not resolved yet): an even share
+            raw["environment"] = None
+    if raw.get("environment", 0.0) is None:
+        others = [v for k, v in raw.items() if k != "environment"]
+        raw["environment"] = sum(others) / len(others) if others else 1.0
     if not raw:
         return {}
     mean = sum(raw.values()) / len(raw)
