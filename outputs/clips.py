@@ -177,6 +177,7 @@ def make_clips(study_folder, stimuli: list[StudyStimulus], images: dict[str, dic
     except (OSError, ValueError):
         known = {}
     pair_by_id = {p["pair_id"]: p for p in pairs}
+    decoded: dict[str, np.ndarray] = {}  # video file -> its frames (a shared video decoded once)
     clips: dict[str, dict] = {}
     clip_pairs: list[dict] = []
     for item in stimuli:
@@ -237,8 +238,7 @@ def make_clips(study_folder, stimuli: list[StudyStimulus], images: dict[str, dic
                 "max_abs_diff_outside_diff_mask": max(
                     (float(p.get("max_abs_diff_outside_diff_mask", 0.0)) for p in frame_pairs),
                     default=0.0),
-                **{f"{kind}_max_abs_diff_outside_diff_mask": _video_leak(
-                    folder, stimuli_dir, w[kind], wo[kind], with_rows) for kind in ("webm", "mp4")},
+                **_video_leaks(folder, w, wo, _diff_masks(stimuli_dir, with_rows), decoded),
                 "frame_pairs": "+".join(p["pair_id"] for p in frame_pairs)})
     keep = set()
     for row in clips.values():
@@ -258,15 +258,22 @@ def make_clips(study_folder, stimuli: list[StudyStimulus], images: dict[str, dic
     return list(clips.values()), clip_pairs
 
 
-def _video_leak(folder: Path, stimuli_dir: Path, with_video: str, without_video: str,
-                with_rows: list[dict]) -> int:
-    """The largest difference (8-bit codes) between two decoded videos (file names in
-    ``folder``) outside the union of the with-tear frames' difference masks."""
-    a = np.stack(list(_ffmpeg_frames(folder / with_video))).astype(np.int16)
-    b = np.stack(list(_ffmpeg_frames(folder / without_video))).astype(np.int16)
-    n = min(len(a), len(b))
-    mask = _diff_masks(stimuli_dir, with_rows)
-    diff = np.abs(a[:n] - b[:n]).max(axis=-1)
-    if mask is not None and mask.shape == diff.shape[1:]:
-        diff = diff[:, ~mask]
-    return int(diff.max()) if diff.size else 0
+def _video_leaks(folder: Path, with_row: dict, without_row: dict, mask, decoded: dict) -> dict:
+    """Per format, the largest difference (8-bit codes) between a clip pair's two decoded
+    videos outside ``mask`` (the union of the with-tear frames' difference masks), as the
+    clip pair row's ``<format>_max_abs_diff_outside_diff_mask``; ``decoded`` caches each video
+    file's frames."""
+    def frames(name: str) -> np.ndarray:
+        if name not in decoded:
+            decoded[name] = np.stack(list(_ffmpeg_frames(folder / name))).astype(np.int16)
+        return decoded[name]
+
+    out = {}
+    for kind in ("webm", "mp4"):
+        a, b = frames(with_row[kind]), frames(without_row[kind])
+        n = min(len(a), len(b))
+        diff = np.abs(a[:n] - b[:n]).max(axis=-1)
+        if mask is not None and mask.shape == diff.shape[1:]:
+            diff = diff[:, ~mask]
+        out[f"{kind}_max_abs_diff_outside_diff_mask"] = int(diff.max()) if diff.size else 0
+    return out

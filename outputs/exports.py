@@ -62,7 +62,7 @@ from fxgen._version import __version__
 from fxgen.errors import InputError
 from fxgen.fileio import staged_dir
 from fxgen.spec._base import validate
-from fxgen.spec.study import NOT_APPLICABLE, Design, Viewing, counterbalance
+from fxgen.spec.study import NOT_APPLICABLE, Design, Viewing, clip_links, counterbalance
 from outputs.results import csv_text, write_text
 
 __all__ = ["EXPORTS_DIR", "FACTORS", "SIZE_COLUMNS", "codebook", "factor_columns", "image_size",
@@ -312,11 +312,11 @@ def two_lists(trials: list[dict], pairs: list[dict], *, repetitions: int = 1, cl
     clip_by_id = {c["clip_id"]: c for c in clips}
     for cp in clip_pairs:
         units[cp["clip_pair_id"]] = (cp["with_clip"], cp["without_clip"])
-        for tag in ("with", "without"):
-            c = clip_by_id[cp[f"{tag}_clip"]]
-            links += [(c["clip_id"], i) for i in str(c["frame_images"]).split("+")]
-        links += [(cp["with_clip"], p["with_image"]) for p in pairs
-                  if p.get("stimulus_id") == cp["stimulus_id"]]
+        frames = [str(clip_by_id[cp[f"{tag}_clip"]]["frame_images"]).split("+")
+                  for tag in ("with", "without")]
+        links += clip_links(cp["with_clip"], cp["without_clip"], *frames,
+                            [p["with_image"] for p in pairs
+                             if p.get("stimulus_id") == cp["stimulus_id"]])
     lists = counterbalance([(pid, w, wo) for pid, (w, wo) in units.items()],
                            Design(lists="latin", repetitions=repetitions), links=links)
     return [{"list_name": name, **by_id[units[pid][0 if tag == "with" else 1]], "pair_ids": pid}

@@ -35,7 +35,7 @@ from fxgen.spec.stimulus import ResolvedStimulus, StimulusSpec, resolve
 from fxgen.spec.tear import DripTear, PoolTear, ShedTear
 
 __all__ = ["Clip", "Design", "Factors", "Matching", "NoiseBudget", "StudySpec", "StudyStimulus",
-           "Vary", "Viewing", "clip_pair_id", "clip_video_id", "counterbalance", "design_units",
+           "Vary", "Viewing", "clip_links", "clip_pair_id", "clip_video_id", "counterbalance", "design_units",
            "expand", "load_study", "resolve_study", "visual_angle_deg"]
 
 #: Stimulus keys that are factors of a study, never part of its base.
@@ -833,9 +833,18 @@ def design_units(stimuli: list[StudyStimulus], clip_ids=None) -> tuple[list, lis
             else:
                 w, wo = clip_ids[(item.index, clip.name)]
             pairs.append((clip_pair_id(w, wo), w, wo))
-            links += [(w, f[1]) for f in frames] + [(wo, f[2]) for f in frames]
-            links += [(w, p[1]) for p in stills]
+            links += clip_links(w, wo, [f[1] for f in frames], [f[2] for f in frames],
+                                [p[1] for p in stills])
     return pairs, links
+
+
+def clip_links(with_clip: str, without_clip: str, with_frames, without_frames,
+               still_with_images) -> list[tuple[str, str]]:
+    """The (id, id) links of one clip pair for :func:`counterbalance`: each video with its
+    frames' images, and the with-tear video with its stimulus's still with-tear images (the
+    rule of :func:`design_units`, which the exports apply to manifest rows too)."""
+    return ([(with_clip, i) for i in with_frames] + [(without_clip, i) for i in without_frames]
+            + [(with_clip, i) for i in still_with_images])
 
 
 def resolve_study(path, *, overrides: dict | None = None,
