@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, Strict, field_validator, model_validator
+from pydantic import Discriminator, Field, Strict, Tag, field_validator, model_validator
 
 from fxgen.errors import InputError
 from fxgen.spec._base import (Integer, Model, Seed, merge, preset_path, read_toml, stable_hash,
@@ -120,6 +120,15 @@ class Clip(Model):
         return self.frame_count / self.fps
 
 
+def _time_kind(v) -> str:
+    return "clip" if isinstance(v, (dict, Clip)) else "time"
+
+
+#: A ``times`` level: seconds, or a clip table (errors name ``times.<i>.clip.<key>``).
+TimeLevel = Annotated[Annotated[float, Tag("time")] | Annotated[Clip, Tag("clip")],
+                      Discriminator(_time_kind)]
+
+
 class Factors(Model):
     #: Face tables as in a stimulus spec's ``[face]`` (``seed``, ``skin_tone``, ``params`` or
     #: ``mesh`` + ``landmarks``); the default is the average head.
@@ -131,7 +140,7 @@ class Factors(Model):
     tears: tuple[tuple[str | dict[str, Any], ...], ...]
     #: Times in seconds (each a pair of images) and clips (``{ clip = [start, end], fps }``,
     #: each a pair of videos, :class:`Clip`).
-    times: tuple[float | Clip, ...] = (1.0,)
+    times: tuple[TimeLevel, ...] = (1.0,)
 
     @field_validator("faces", "expressions", "tears", "times")
     @classmethod
