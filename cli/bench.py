@@ -22,7 +22,8 @@ it (Markdown and JSON) in ``results/bench/``.
   brightest-1 % ratios (:mod:`cli.bench_water`).
 * ``noise``: noise per second on the eye close-up (``scenes/stimuli/drip_closeup_pair.toml``,
   384 x 384): relative RMSE on the skin against render time, by how next-event estimation
-  picks a light and by sampler (:mod:`cli.bench_noise`).
+  picks a light, by sampler and Russian roulette, and Blender's Cycles on the same scene when
+  a Python with ``bpy`` 4.5 is given (:mod:`cli.bench_noise`, :mod:`render.cycles_scene`).
 * ``study``: the example study ``scenes/studies/tears_closeup.toml`` at its own settings and at
   128 x 128, 9 spp: wall time, Mitsuba's render time and share, images per minute, the
   harness's time by stage (:mod:`cli.bench_study`).
@@ -65,6 +66,9 @@ def add_arguments(p) -> None:
     p.add_argument("--quick", action="store_true",
                    help="render: a tenth of the frames; study: 96x96 and 64x64 images")
     p.add_argument("--frames", type=int, default=300, help="memory: frames to render")
+    p.add_argument("--cycles-python", default=None, metavar="PYTHON",
+                   help="noise: a Python that imports Blender's bpy 4.5, for the Cycles rows "
+                        "(default: $FXGEN_CYCLES_PYTHON; none: those rows are skipped)")
 
 
 def run(args) -> int:
@@ -86,7 +90,7 @@ def run(args) -> int:
     elif args.which == "noise":  # cli/bench_noise.py: noise per second by light sampling, sampler
         from cli.bench_noise import noise_bench
 
-        noise_bench(args.out, quick=args.quick)
+        noise_bench(args.out, quick=args.quick, cycles_python=args.cycles_python)
     elif args.which == "memory":
         rss = memory_bench(args.out, args.frames)
         print(f"RSS {rss[min(5, len(rss) - 1)]:.0f} MiB at frame 5, {rss[-1]:.0f} MiB at frame "

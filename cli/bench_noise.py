@@ -1,26 +1,35 @@
-"""``fxgen bench noise``: noise per second of fxgen's renders on its own eye close-up, by
-integrator setting and sampler (not a test: it prints a table and saves it in
-``results/bench/noise.md`` and ``.json``).
+"""``fxgen bench noise``: noise per second of fxgen's renders on its own eye close-up, by light
+sampling and sampler, against Blender's Cycles on the same scene (not a test: it prints a
+table and saves it in ``results/bench/noise.md`` and ``.json``).
 
 The scene: ``scenes/stimuli/drip_closeup_pair.toml`` (the drop hanging at the left lower lid,
-eye close-up, the studio rig) at 384 x 384 pixels, with its tear, at t = 0.3 s. The noise: the
-relative RMSE of the pixels' luminance on the skin (the pixels whose centre ray meets the skin
-mesh, Mitsuba's ``shape_index`` AOV), of an image against the converged image.
+eye close-up, the studio rig) at 384 x 384 pixels, with its tear, at t = 0.3 s. Cycles renders
+the same scene (:mod:`render.cycles_scene`: the same meshes, hair, camera, lights and
+materials; CPU, 2 threads, no denoising, no adaptive sampling, no clamping, box filter) when a
+Python with Blender's ``bpy`` 4.5 is given (``--cycles-python`` or ``$FXGEN_CYCLES_PYTHON``);
+without one the Cycles rows are skipped with a message saying how to get it.
 
-How the noise is measured without a converged reference per setting. Two renders of one
-setting at one spp with independent seeds, ``A`` and ``B``, have ``E[(A - B)^2] = 2 var``:
-the relative RMSE is ``sqrt(mean((A - B)^2) / 2) / mean(R)`` over the skin, ``R`` a low-noise
-image of the same scene (the mean of every render made; every setting renders the same image
-in the mean, the integrator being unbiased), so no setting is measured against another's
-noise or a reference's. The render time is ``mi.render``'s, the shorter of two renders after
-the first of a setting and spp (which compiles its kernels). ``rRMSE x sqrt(time)`` is then constant for a setting (the noise falls as
-1/sqrt(spp)): the time to reach a target rRMSE ``e`` is ``(rRMSE sqrt(t) / e)^2``, given for
-0.05 and 0.02.
+The noise: the relative RMSE of the pixels' luminance on the skin (the pixels whose centre
+ray meets the skin mesh, Mitsuba's ``shape_index`` AOV; the same pixels in both renderers), of
+an image against its renderer's converged image. It is measured without a converged
+reference per setting: two renders of one setting at one spp with independent seeds, ``A``
+and ``B``, have ``E[(A - B)^2] = 2 var``, so the relative RMSE is
+``sqrt(mean((A - B)^2) / 2) / mean(R)`` over the skin, ``R`` the mean of every render of that
+renderer (each setting renders the same image in the mean, the integrators being unbiased).
+
+The time: a render's own time (``mi.render``; Cycles' ``bpy.ops.render.render`` with the
+scene built and its BVH kept, persistent data), the shorter of two renders after the first of
+a setting and spp (which compiles kernels). Per setting, time is fitted as ``a + b spp`` (a
+start-up cost and a cost per sample) and the noise interpolated between the measured spp on
+log-log axes (beyond the largest, falling as 1/sqrt(spp)); the spp that reaches a target
+rRMSE (0.05, 0.02) and its time follow. ``rRMSE x sqrt(s)`` is the issue's figure of merit
+per measured row.
 """
 
 from __future__ import annotations
 
 import json
+import tempfile
 import time as _time
 from pathlib import Path
 
@@ -29,25 +38,47 @@ import numpy as np
 SCENE = "scenes/stimuli/drip_closeup_pair.toml"
 TIME = 0.3
 RESOLUTION = (384, 384)
-#: (label, emitter_sampling, sampler)
+SEEDS = (11, 23)
+#: (label, render overrides, spp measured). The first is "before" (this bench's baseline); the
+#: one marked default is the stimulus preset's setting.
 SETTINGS = (
-    ("uniform lights, stratified (before)", "uniform", "stratified"),
-    ("uniform lights, independent", "uniform", "independent"),
-    ("contribution lights, stratified", "contribution", "stratified"),
-    ("contribution lights, independent", "contribution", "independent"),
-    ("contribution lights, multijitter", "contribution", "multijitter"),
-    ("contribution lights, ldsampler", "contribution", "ldsampler"),
+    ("uniform lights, stratified (before)", {"emitter_sampling": "uniform", "sampler": "stratified"},
+     (16, 64)),
+    ("contribution lights, stratified", {"emitter_sampling": "contribution",
+                                         "sampler": "stratified"}, (16, 64)),
+    ("contribution lights, ldsampler", {"emitter_sampling": "contribution",
+                                        "sampler": "ldsampler"}, (16, 64)),
+    ("contribution lights, multijitter", {"emitter_sampling": "contribution",
+                                          "sampler": "multijitter"}, (16, 64)),
+    ("local lights, multijitter", {"emitter_sampling": "local", "sampler": "multijitter"},
+     (16, 64)),
+    ("local lights, multijitter, roulette from depth 3",
+     {"emitter_sampling": "local", "sampler": "multijitter", "rr_depth": 3}, (16, 64)),
+    ("contribution lights, multijitter, roulette from depth 3 (default)",
+     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3},
+     (16, 64, 256)),
 )
-SPP = (16, 64)
+#: (label, Cycles settings, spp measured): the first, unbiased, is what fxgen is compared with;
+#: the second is Blender's own defaults, which clamp indirect light and blur glossy paths
+#: (less noise, and less light: a bias no noise figure shows).
+CYCLES_SETTINGS = (
+    ("Cycles: no clamping, no glossy blur",
+     {"sample_clamp_direct": 0.0, "sample_clamp_indirect": 0.0, "blur_glossy": 0.0},
+     (16, 64, 256)),
+    ("Cycles: Blender's defaults (indirect clamped at 10, glossy blur 1)",
+     {"sample_clamp_direct": 0.0, "sample_clamp_indirect": 10.0, "blur_glossy": 1.0},
+     (16, 64, 256)),
+)
+CYCLES_LABEL = CYCLES_SETTINGS[0][0]
 TARGETS = (0.05, 0.02)
+QUICK_SPP = (4, 16)
 
 
-def _stimulus(root: Path, emitter_sampling: str, sampler: str, spp: int, seed: int):
+def _stimulus(root: Path, overrides: dict, spp: int, seed: int):
     from fxgen.spec.stimulus import load_stimulus
 
     return load_stimulus(root / SCENE, overrides={
-        "render": {"resolution": list(RESOLUTION), "spp": int(spp), "sampler": sampler,
-                   "emitter_sampling": emitter_sampling},
+        "render": {"resolution": list(RESOLUTION), "spp": int(spp), "rr_depth": 5, **overrides},
         "seed": int(seed), "times": [TIME]})
 
 
@@ -72,70 +103,209 @@ def _skin_mask(renderer, frame) -> np.ndarray:
     return mask
 
 
-def _luminance(rgba: np.ndarray) -> np.ndarray:
-    return rgba[..., 0] * 0.2126 + rgba[..., 1] * 0.7152 + rgba[..., 2] * 0.0722
+def luminance(rgba: np.ndarray) -> np.ndarray:
+    """Rec. 709 luminance of linear RGB(A) pixels, as float64."""
+    x = np.asarray(rgba, dtype=np.float64)
+    return x[..., 0] * 0.2126 + x[..., 1] * 0.7152 + x[..., 2] * 0.0722
 
 
-def noise_bench(out_dir: Path, *, root: Path | None = None, quick: bool = False) -> dict:
-    from cli.bench import _machine
+def rrmse(a: np.ndarray, b: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> float:
+    """Relative RMSE of one image from two of independent seeds, ``a`` and ``b``
+    (``E[(a - b)^2] = 2 var``), over ``mask``, relative to ``ref``'s mean there."""
+    return float(np.sqrt(np.mean((a - b)[mask] ** 2) / 2.0) / ref[mask].mean())
+
+
+def time_fit(spps, seconds) -> tuple[float, float]:
+    """``(a, b)`` of ``seconds = a + b spp`` (least squares; ``a`` >= 0)."""
+    x, y = np.asarray(spps, float), np.asarray(seconds, float)
+    if len(x) < 2:
+        return 0.0, float(y[0] / x[0])
+    b, a = np.polyfit(x, y, 1)
+    if a < 0.0:
+        a, b = 0.0, float(np.sum(x * y) / np.sum(x * x))
+    return float(a), float(b)
+
+
+def spp_for(target: float, spps, noise) -> float:
+    """The spp at which the relative RMSE reaches ``target``: log-log interpolation between
+    the measured ``(spps, noise)``, falling as 1/sqrt(spp) beyond the last (and before the
+    first)."""
+    x, y = np.log(np.asarray(spps, float)), np.log(np.asarray(noise, float))
+    t = np.log(target)
+    if t >= y[0]:
+        return float(np.exp(x[0] - 2.0 * (t - y[0])))
+    for i in range(len(x) - 1):
+        if y[i] >= t >= y[i + 1]:
+            f = (y[i] - t) / (y[i] - y[i + 1]) if y[i] != y[i + 1] else 0.0
+            return float(np.exp(x[i] + f * (x[i + 1] - x[i])))
+    return float(np.exp(x[-1] - 2.0 * (t - y[-1])))
+
+
+def _mitsuba_setting(root: Path, overrides: dict, spps, face_box: list, mask_box: list) -> dict:
     from fxgen.frames import FrameSource
     from render.pair import Renderer
 
-    root = Path(root or Path(__file__).resolve().parents[1])
-    spps = (4, 16) if quick else SPP
-    rows, images, mask = [], {}, None
-    face = None
-    for label, emitters, sampler in SETTINGS:
-        for spp in spps:
-            lum, secs = [], []
-            for k, seed in enumerate((11, 23)):
-                stim = _stimulus(root, emitters, sampler, spp, seed)
-                if face is None:
-                    from cli.jobs import FaceCache
+    out = {}
+    for spp in spps:
+        lum, secs = [], []
+        for k, seed in enumerate(SEEDS):
+            stim = _stimulus(root, overrides, spp, seed)
+            if not face_box:
+                from cli.jobs import FaceCache
 
-                    face = FaceCache(None).get(stim)
-                frame = FrameSource.for_stimulus(stim, face).at(TIME)
-                renderer = Renderer(stim, pairs=False)
-                if mask is None:
-                    mask = _skin_mask(renderer, frame)
-                img = renderer.render(frame, with_tear=True)
-                lum.append(_luminance(img.rgba).astype(np.float64))
-                if k == 1:  # the first render of a setting and spp compiles its kernels
-                    secs.append(img.seconds)
-                    secs.append(renderer.render(frame, with_tear=True).seconds)
-                images.setdefault((label, spp), []).append(lum[-1])
-            rows.append({"setting": label, "emitter_sampling": emitters, "sampler": sampler,
-                         "spp": spp, "seconds": float(np.min(secs)), "_pair": lum})
-            print(f"{label}, {spp} spp: {np.min(secs):.2f} s", flush=True)
-    ref = np.mean([im for ims in images.values() for im in ims], axis=0)
-    m = mask & (ref > 1e-4)
-    for r in rows:
-        a, b = r.pop("_pair")
-        r["rrmse"] = float(np.sqrt(np.mean((a - b)[m] ** 2) / 2.0) / ref[m].mean())
-        r["rrmse_sqrt_s"] = r["rrmse"] * np.sqrt(r["seconds"])
-        for e in TARGETS:
-            r[f"seconds_to_{e:g}"] = (r["rrmse_sqrt_s"] / e) ** 2
-    base = {r["spp"]: r for r in rows if r["setting"] == SETTINGS[0][0]}
-    for r in rows:
-        r["speedup_vs_before"] = base[r["spp"]]["rrmse_sqrt_s"] ** 2 / r["rrmse_sqrt_s"] ** 2
+                face_box.append(FaceCache(None).get(stim))
+            frame = FrameSource.for_stimulus(stim, face_box[0]).at(TIME)
+            renderer = Renderer(stim, pairs=False)
+            if not mask_box:
+                mask_box.append(_skin_mask(renderer, frame))
+            img = renderer.render(frame, with_tear=True)
+            lum.append(luminance(img.rgba))
+            if k == len(SEEDS) - 1:  # the first render of a setting and spp compiles kernels
+                secs += [img.seconds, renderer.render(frame, with_tear=True).seconds]
+        out[spp] = (lum, float(np.min(secs)))
+    return out
+
+
+def _cycles_settings(root: Path, python: str, settings, face_box: list, quick: bool) -> dict:
+    """{label: {spp: ([lum A, lum B], seconds)}} of Cycles' renders of the bench scene, for
+    each of ``settings`` (one Blender process: the scene is built once)."""
+    from fxgen.frames import FrameSource
+    from render.cycles_scene import render_cycles, write_cycles_scene
+    from render.pair import Renderer
+
+    stim = _stimulus(root, {}, 16, SEEDS[0])
+    frame = FrameSource.for_stimulus(stim, face_box[0]).at(TIME)
+    with tempfile.TemporaryDirectory(prefix="fxgen-cycles-") as tmp:
+        scene_dir = write_cycles_scene(Path(tmp), Renderer(stim, pairs=False), frame)
+        jobs = [{"spp": 1, "seed": 1, "out": str(Path(tmp) / "warm.exr"),
+                 "cycles": dict(settings[0][1])}]  # builds the BVH, loads the kernels
+        for i, (label, options, spps) in enumerate(settings):
+            for spp in (QUICK_SPP if quick else spps):
+                # the last seed twice: the shorter of its two renders is the time
+                for k, seed in enumerate(SEEDS + SEEDS[-1:]):
+                    jobs.append({"spp": int(spp), "seed": int(seed), "setting": i,
+                                 "cycles": dict(options),
+                                 "out": str(Path(tmp) / f"cycles_{i}_{spp}_{k}.exr")})
+        done = render_cycles(python, scene_dir, jobs)
+        out = {}
+        for i, (label, _, spps) in enumerate(settings):
+            out[label] = {}
+            for spp in (QUICK_SPP if quick else spps):
+                mine = [j for j in done if j.get("setting") == i and j["spp"] == spp]
+                lum = [luminance(read_render(mine[k]["out"])) for k in range(len(SEEDS))]
+                out[label][spp] = (lum, float(min(j["seconds"] for j in mine[1:])))
+    return out
+
+
+def read_render(path: Path) -> np.ndarray:
+    """A Cycles render that :mod:`render.cycles_blender` wrote: (h, w, 4) linear RGBA."""
+    from outputs.images import read_exr
+
+    chans, _ = read_exr(Path(path))
+    missing = [c for c in "RGBA" if c not in chans]
+    if missing:
+        raise ValueError(f"{path}: no {', '.join(missing)} channel in the Cycles render")
+    return np.stack([chans[c] for c in "RGBA"], axis=-1).astype(np.float32)
+
+
+def _summary(label: str, renderer: str, measured: dict, mask: np.ndarray) -> tuple[list, dict]:
+    ref = np.mean([im for lum, _ in measured.values() for im in lum], axis=0)
+    rows = []
+    for spp, (lum, secs) in sorted(measured.items()):
+        e = rrmse(lum[0], lum[1], ref, mask)
+        rows.append({"renderer": renderer, "setting": label, "spp": spp, "seconds": secs,
+                     "rrmse": e, "rrmse_sqrt_s": e * float(np.sqrt(secs))})
+    spps = [r["spp"] for r in rows]
+    a, b = time_fit(spps, [r["seconds"] for r in rows])
+    s = {"renderer": renderer, "setting": label, "start_s": a, "s_per_spp": b}
+    for t in TARGETS:
+        n = spp_for(t, spps, [r["rrmse"] for r in rows])
+        s[f"spp_to_{t:g}"] = n
+        s[f"seconds_to_{t:g}"] = a + b * n
+    return rows, s
+
+
+def noise_bench(out_dir: Path, *, root: Path | None = None, quick: bool = False,
+                cycles_python: str | None = None, settings=SETTINGS) -> dict:
+    from cli.bench import _machine
+    from render.cycles_scene import find_python
+
+    root = Path(root or Path(__file__).resolve().parents[1])
+    face_box, mask_box, measured = [], [], {}
+    for label, overrides, spps in settings:
+        spps = QUICK_SPP if quick else spps
+        measured[label] = ("fxgen (Mitsuba)", _mitsuba_setting(root, overrides, spps, face_box,
+                                                               mask_box))
+        for spp, (_, secs) in measured[label][1].items():
+            print(f"{label}, {spp} spp: {secs:.2f} s", flush=True)
+    python, why = find_python(cycles_python)
+    if python is None:
+        print(f"Cycles skipped: {why}", flush=True)
+    else:
+        print(f"Cycles: {why}", flush=True)
+        name = "Cycles " + why.split()[1]
+        for label, data in _cycles_settings(root, python, CYCLES_SETTINGS, face_box,
+                                            quick).items():
+            measured[label] = (name, data)
+    # the skin, where fxgen's converged image is not black
+    first = next(iter(measured.values()))[1]
+    ref0 = np.mean([im for lum, _ in first.values() for im in lum], axis=0)
+    m = mask_box[0] & (ref0 > 1e-4)
+    rows, summary = [], []
+    for label, (renderer, data) in measured.items():
+        r, s = _summary(label, renderer, data, m)
+        rows += r
+        summary.append(s)
+    base = summary[0]
+    cyc = next((s for s in summary if s["setting"] == CYCLES_LABEL), None)
+    cyc_default = next((s for s in summary if s["setting"] == CYCLES_SETTINGS[1][0]), None)
+    for s in summary:
+        for t in TARGETS:
+            s[f"speedup_vs_before_{t:g}"] = base[f"seconds_to_{t:g}"] / s[f"seconds_to_{t:g}"]
+            if cyc is not None:
+                s[f"speedup_vs_cycles_{t:g}"] = cyc[f"seconds_to_{t:g}"] / s[f"seconds_to_{t:g}"]
+                s[f"speedup_vs_cycles_defaults_{t:g}"] = (cyc_default[f"seconds_to_{t:g}"]
+                                                          / s[f"seconds_to_{t:g}"])
     data = {"scene": SCENE, "time_s": TIME, "resolution": list(RESOLUTION),
             "skin_pixels": int(m.sum()), "machine": _machine(),
-            "date": _time.strftime("%Y-%m-%d %H:%M"), "rows": rows}
+            "cycles": why, "date": _time.strftime("%Y-%m-%d %H:%M"), "rows": rows,
+            "summary": summary}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "noise.json").write_text(json.dumps(data, indent=1) + "\n")
-    about = (f"{data['machine']['cpus']} CPUs, {data['machine']['processor']}, Mitsuba "
-             f"{data['machine']['mitsuba']}; skin pixels: {data['skin_pixels']}; rRMSE of the "
-             "luminance on the skin (RMSE over the mean), from two independent seeds (module "
-             "text).")
-    header = ("| setting | spp | mi.render s | rRMSE | rRMSE x sqrt(s) | s to 0.05 | s to 0.02 "
-              "| speed-up |")
-    lines = [f"# Noise per second: {SCENE} at {RESOLUTION[0]} x {RESOLUTION[1]}, t = {TIME} s",
-             "", about, "", header, "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['setting']} | {r['spp']} | {r['seconds']:.2f} | {r['rrmse']:.4f} | "
-                     f"{r['rrmse_sqrt_s']:.4f} | {r['seconds_to_0.05']:.1f} | "
-                     f"{r['seconds_to_0.02']:.1f} | {r['speedup_vs_before']:.2f} |")
-    (out_dir / "noise.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    text = report(data)
+    (out_dir / "noise.md").write_text(text)
+    print(text)
     return data
+
+
+def report(data: dict) -> str:
+    mc = data["machine"]
+    title = (f"# Noise per second: {data['scene']} at {data['resolution'][0]} x "
+             f"{data['resolution'][1]}, t = {data['time_s']} s")
+    about = (f"{mc['cpus']} CPUs, {mc['processor']}, Mitsuba {mc['mitsuba']}; Cycles: "
+             f"{data['cycles']}; skin pixels: {data['skin_pixels']}. rRMSE of the luminance "
+             "on the skin against each renderer's own converged image, from two independent "
+             "seeds; time per render with the scene built (module text of cli/bench_noise.py).")
+    lines = [title, "", about,
+             "", "| renderer | setting | spp | render s | rRMSE | rRMSE x sqrt(s) |",
+             "|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        lines.append(f"| {r['renderer']} | {r['setting']} | {r['spp']} | {r['seconds']:.2f} | "
+                     f"{r['rrmse']:.4f} | {r['rrmse_sqrt_s']:.4f} |")
+    cyc = any("speedup_vs_cycles_0.05" in s for s in data["summary"])
+    head = ("| renderer | setting | start s | s per spp | spp to 0.05 | s to 0.05 | spp to 0.02 "
+            "| s to 0.02 | vs before (0.05 / 0.02) |"
+            + (" vs Cycles (0.05 / 0.02) | vs Cycles' defaults (0.05 / 0.02) |" if cyc else ""))
+    lines += ["", head, "|---" * (head.count("|") - 1) + "|"]
+    for s in data["summary"]:
+        line = (f"| {s['renderer']} | {s['setting']} | {s['start_s']:.2f} | {s['s_per_spp']:.3f} "
+                f"| {s['spp_to_0.05']:.0f} | {s['seconds_to_0.05']:.1f} | {s['spp_to_0.02']:.0f} "
+                f"| {s['seconds_to_0.02']:.1f} | {s['speedup_vs_before_0.05']:.2f} / "
+                f"{s['speedup_vs_before_0.02']:.2f} |")
+        if cyc:
+            line += (f" {s['speedup_vs_cycles_0.05']:.2f} / {s['speedup_vs_cycles_0.02']:.2f} |"
+                     f" {s['speedup_vs_cycles_defaults_0.05']:.2f} / "
+                     f"{s['speedup_vs_cycles_defaults_0.02']:.2f} |")
+        lines.append(line)
+    return "\n".join(lines) + "\n"

@@ -119,7 +119,8 @@ sclera and cornea mask) ``textures/<key>_<property path>.exr``. Returns ``({rela
         log.warning("the mitsuba command line has no 'tearpath' integrator: the exported scene "
                     "uses 'path' (the same light transport, without see-through shadow rays; "
                     "noisier under tears)")
-        scene["integrator"] = {**integrator, "type": "path"}
+        scene["integrator"] = {k: v for k, v in integrator.items()
+                               if k not in ("emitter_selection",)} | {"type": "path"}
     files: dict[str, bytes] = {}
     copies: dict[str, str] = {}
     env = scene.get("environment")

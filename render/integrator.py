@@ -22,6 +22,12 @@ Paths that never meet a tear do exactly what they would with ``path`` (same deci
 random numbers used in the same order in both images of a pair), so pairs stay identical to
 the bit outside the tear's influence.
 
+Which light next-event estimation samples: Mitsuba's choice by the emitters'
+``sampling_weight`` (``emitter_selection = "scene"``), or, with ``"local"``, by each light's
+estimated irradiance at the shading point itself (:func:`_local_probs`; the notes above it).
+Both are unbiased; the local choice depends only on the vertex, so a pair's two images still
+make the same choices wherever the tear is not.
+
 Only for the JIT variants (``llvm_*``, ``cuda_*``): in a scalar variant the Python loop would
 run once per ray; :func:`resolve_integrator` falls back to ``path`` there.
 
@@ -122,6 +128,10 @@ def _integrator_class():
             self.hide_emitters = bool(props.get("hide_emitters", False))
             self.interfaces = int(props.get("shadow_interfaces", 8))
             self.ior = float(props.get("shadow_ior", WATER_IOR))
+            # "scene": Mitsuba's emitter distribution (sampling_weight); "local": each
+            # shading point's own estimate of every emitter's irradiance (:func:`_light_table`)
+            self.local = str(props.get("emitter_selection", "scene")) == "local"
+            self.lights = None
 
         def aov_names(self):
             return []
@@ -148,8 +158,13 @@ def _integrator_class():
             T = dr.select(go, 0.0, T)  # still inside glass after the last allowed interface
             return T, crossed
 
-        @dr.syntax
         def sample(self, scene, sampler, ray, medium=None, active=True):
+            if self.local:
+                self.lights = _light_table(scene)
+            return self._sample(scene, sampler, ray, medium, active)
+
+        @dr.syntax
+        def _sample(self, scene, sampler, ray, medium=None, active=True):
             ctx = mi.BSDFContext()
             ray = mi.Ray3f(ray)
             depth = mi.UInt32(0)
@@ -172,13 +187,17 @@ def _integrator_class():
                 # weighed against the see-through shadow ray from that bounce (as if the water
                 # were not there); otherwise as in ``path``.
                 ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
-                w = _mis(prev_pdf, scene.pdf_emitter_direction(prev_si, ds, ~prev_delta))
                 # Both weights are taken for the straight line from the rough vertex to the
                 # light point, as its shadow ray would have sampled it, so the two sum to one.
                 via = active & through
                 ds_rough = mi.DirectionSample3f(scene, si=si, ref=rough_si)
                 pdf_straight = rough_si.bsdf().pdf(ctx, rough_si, rough_si.to_local(ds_rough.d), via)
-                w_rough = _mis(pdf_straight, scene.pdf_emitter_direction(rough_si, ds_rough, via))
+                if dr.hint(self.local, mode="scalar"):
+                    w = _mis(prev_pdf, _pdf_local(scene, self.lights, prev_si, ds, ~prev_delta))
+                    w_rough = _mis(pdf_straight, _pdf_local(scene, self.lights, rough_si, ds_rough, via))
+                else:
+                    w = _mis(prev_pdf, scene.pdf_emitter_direction(prev_si, ds, ~prev_delta))
+                    w_rough = _mis(pdf_straight, scene.pdf_emitter_direction(rough_si, ds_rough, via))
                 w = dr.select(through, w_rough, w)
                 count = mi.Bool(active)
                 if dr.hint(self.hide_emitters, mode="scalar"):
@@ -198,7 +217,10 @@ def _integrator_class():
 
                 # Next-event estimation with see-through shadow rays.
                 em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-                ds_em, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False, em)
+                if dr.hint(self.local, mode="scalar"):
+                    ds_em, em_weight = _sample_local(scene, self.lights, si, sampler.next_2d(), em)
+                else:
+                    ds_em, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False, em)
                 em &= ds_em.pdf != 0.0
                 T, _ = self.shadow(scene, si, ds_em, em)
                 f_em, pdf_em = bsdf.eval_pdf(ctx, si, si.to_local(ds_em.d), em)
@@ -234,6 +256,160 @@ def _integrator_class():
     _CLASSES[mi.variant()] = TearPathIntegrator
     return TearPathIntegrator
 
+
+
+# --- Emitters picked by their estimated irradiance at each shading point ("local") ---------
+#
+# Next-event estimation picks one emitter per vertex. Mitsuba picks by the scene's fixed
+# distribution (``sampling_weight``, the same everywhere); a face lit by a key light on one
+# side and a fill on the other wants the key on its key side and the fill on the other, and
+# no light behind the point's tangent plane. So ``emitter_selection = "local"`` estimates, at
+# each vertex, the irradiance each emitter would give without occlusion:
+#
+# - a planar area light (a rectangle): ``L A / 5 sum_k cos_p,k cos_l,k / d_k^2`` over its
+#   centre and four corners (``cos_p``: at the point, against its geometric normal on the side
+#   the path came from, or its absolute value where the BSDF transmits; ``cos_l``: at the
+#   light), and exactly 0 behind the light's plane (a one-sided emitter lights nothing there);
+# - the environment: ``pi L`` (its mean radiance); any other emitter: the mean of the others.
+#
+# and picks emitter i with ``p_i = (1 - FLOOR) w_i / sum w + FLOOR / n``, n the emitters that
+# can light the point at all. The floor keeps every emitter that can contribute sampled (the
+# estimate knows no occlusion), so the estimator stays unbiased whatever the estimate; the
+# same function gives the pdf for multiple importance sampling of emitters that a BSDF sample
+# hits, evaluated at the same vertex record, so the two strategies' weights sum to one.
+
+#: The share of next-event samples spread evenly over the emitters that can light a point.
+LOCAL_FLOOR = 0.1
+
+
+def _luma(values) -> float:
+    import numpy as np
+
+    v = np.asarray(values, dtype=np.float64).ravel()
+    if v.size >= 3:
+        return float(0.2126 * v[0] + 0.7152 * v[1] + 0.0722 * v[2])
+    return float(v.mean()) if v.size else 0.0
+
+
+def _light_table(scene) -> list[dict]:
+    """Per emitter of ``scene`` (in ``scene.emitters()`` order) what the local estimate needs,
+    as Python numbers (see the notes above)."""
+    import numpy as np
+
+    table = []
+    for e in scene.emitters():
+        params = mi.traverse(e)
+        keys = set(params.keys())
+        if e.is_environment():
+            if "radiance.value" in keys:
+                lum = _luma(np.asarray(params["radiance.value"]))
+            elif "data" in keys:
+                data = np.asarray(params["data"], dtype=np.float64)
+                lum = _luma(data.reshape(-1, data.shape[-1]).mean(axis=0)[:3])
+                lum *= float(np.asarray(params["scale"]).ravel()[0]) if "scale" in keys else 1.0
+            else:
+                lum = None
+            table.append({"kind": "env", "w": None if lum is None else math.pi * lum})
+            continue
+        shape = e.get_shape()
+        if shape is None or "radiance.value" not in keys:
+            table.append({"kind": "other"})
+            continue
+        sp = mi.traverse(shape)
+        skeys = set(sp.keys())
+        if shape.class_name() == "Rectangle" and "to_world" in skeys:  # [-1, 1]^2 at z = 0
+            m = np.asarray(sp["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+            corners = np.array([[-1, -1, 0, 1], [1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1]], float)
+            v = (corners @ m.T)[:, :3]
+        elif "vertex_positions" in skeys:
+            v = np.asarray(sp["vertex_positions"], dtype=np.float64).reshape(-1, 3)
+        else:
+            v = None
+        ps = shape.sample_position(0.0, mi.Point2f(0.5, 0.5))
+        n = np.asarray(ps.n, dtype=np.float64).ravel()[:3]
+        if v is None or len(v) != 4 or abs(np.dot(v - v.mean(axis=0), n)).max() > 1e-3 * (
+                1.0 + np.abs(v).max()):
+            table.append({"kind": "other"})  # not a planar quad: no geometric estimate
+            continue
+        table.append({"kind": "rect", "points": [v.mean(axis=0).tolist()] + v.tolist(),
+                      "n": n.tolist(), "c": v.mean(axis=0).tolist(),
+                      "LA": _luma(np.asarray(params["radiance.value"])) * float(
+                          np.asarray(shape.surface_area()).ravel()[0])})
+    return table
+
+
+def _oriented_normal(si):
+    """The geometric normal on the side the path arrived from, and whether the vertex's BSDF
+    transmits (then light from both sides counts)."""
+    wi = si.to_world(si.wi)
+    n = dr.select(dr.dot(si.n, wi) >= 0.0, si.n, -si.n)
+    two_sided = mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Transmission)
+    return n, two_sided
+
+
+def _local_probs(table, si, active):
+    """``p_i`` for every emitter at the vertex ``si`` (list of Floats, summing to 1)."""
+    n, two_sided = _oriented_normal(si)
+    w, valid = [], []
+    for row in table:
+        if row["kind"] == "rect":
+            c, nl = mi.Point3f(row["c"]), mi.Vector3f(row["n"])
+            front = dr.dot(si.p - c, nl) > 0.0
+            acc = mi.Float(0.0)
+            for q in row["points"]:
+                d = mi.Point3f(q) - si.p
+                dist2 = dr.maximum(dr.squared_norm(d), 1e-6)
+                dn = d * dr.rsqrt(dist2)
+                cp = dr.dot(n, dn)
+                cp = dr.select(two_sided, dr.abs(cp), dr.maximum(cp, 0.0))
+                acc += cp * dr.maximum(-dr.dot(dn, nl), 0.0) / dist2
+            w.append(dr.select(front, acc * (row["LA"] / len(row["points"])), 0.0))
+            valid.append(front)
+        else:
+            w.append(None if row.get("w") is None else mi.Float(row["w"]))
+            valid.append(mi.Bool(True))
+    known = [x for x in w if x is not None]
+    mean = (sum(known) / len(known)) if known else mi.Float(1.0)
+    w = [mean if x is None else x for x in w]
+    total = sum(w)
+    count = sum(dr.select(v, 1.0, 0.0) for v in valid)
+    even = dr.select(total > 0.0, LOCAL_FLOOR, 1.0)
+    return [dr.select(v, (1.0 - even) * wi / dr.select(total > 0.0, total, 1.0) + even / count,
+                      0.0)
+            for wi, v in zip(w, valid)]
+
+
+def _sample_local(scene, table, si, sample, active):
+    """Next-event sample of an emitter picked by :func:`_local_probs` (Mitsuba's
+    ``sample_emitter_direction`` without the visibility test, with that choice)."""
+    probs = _local_probs(table, si, active)
+    u = mi.Float(sample.x)
+    index, lo, p = mi.UInt32(0), mi.Float(0.0), mi.Float(probs[0])
+    acc = mi.Float(0.0)
+    for i, pi in enumerate(probs[:-1]):
+        acc = acc + pi
+        past = u >= acc
+        index = dr.select(past, i + 1, index)
+        lo = dr.select(past, acc, lo)
+        p = dr.select(past, probs[i + 1], p)
+    u = dr.clip((u - lo) / dr.select(p > 0.0, p, 1.0), 0.0, 0.99999994)
+    emitter = dr.gather(mi.EmitterPtr, scene.emitters_dr(), index, active)
+    ds, weight = emitter.sample_direction(si, mi.Point2f(u, sample.y), active & (p > 0.0))
+    ok = active & (p > 0.0) & (ds.pdf > 0.0)
+    ds.pdf = dr.select(ok, ds.pdf * p, 0.0)
+    weight = dr.select(ok, weight / dr.select(p > 0.0, p, 1.0), 0.0)
+    return ds, weight
+
+
+def _pdf_local(scene, table, ref, ds, active):
+    """The solid-angle pdf with which :func:`_sample_local` at ``ref`` gives ``ds`` (an
+    emitter a BSDF sample hit)."""
+    probs = _local_probs(table, ref, active)
+    p = mi.Float(0.0)
+    emitters = scene.emitters()
+    for i, pi in enumerate(probs):
+        p = dr.select(ds.emitter == mi.EmitterPtr(emitters[i]), pi, p)
+    return dr.select(active, p * ds.emitter.pdf_direction(ref, ds, active), 0.0)
 
 _MOMENT_CLASSES: dict[str, type] = {}
 

@@ -50,8 +50,13 @@ def integrator_dict(settings: RenderSettings) -> dict:
     (subsurface skin)."""
     from render.integrator import resolve_integrator
 
-    return {"type": resolve_integrator(settings.integrator), "max_depth": int(settings.max_depth),
-            "hide_emitters": True}
+    out = {"type": resolve_integrator(settings.integrator), "max_depth": int(settings.max_depth),
+           "hide_emitters": True}
+    if getattr(settings, "rr_depth", 5) != 5:  # Mitsuba's default otherwise
+        out["rr_depth"] = int(settings.rr_depth)
+    if out["type"] == "tearpath" and getattr(settings, "emitter_sampling", "uniform") == "local":
+        out["emitter_selection"] = "local"
+    return out
 
 
 def moment_dict(nested: dict) -> dict:
@@ -344,7 +349,8 @@ def scene_dict(camera: CameraPreset, rig: LightRig, settings: RenderSettings, sh
     }
     weights = (emitter_weights(rig, camera.target,
                                np.asarray(camera.origin, float) - np.asarray(camera.target, float))
-               if getattr(settings, "emitter_sampling", "uniform") == "contribution" else None)
+               if getattr(settings, "emitter_sampling", "uniform") in ("contribution", "local")
+               else None)
     scene.update(light_dicts(rig, weights))
     scene.update(shapes)
     return scene

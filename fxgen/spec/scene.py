@@ -133,12 +133,17 @@ class RenderSettings(Model):
     sampler: Literal["independent", "stratified", "multijitter", "ldsampler"] = "stratified"
     spp: Integer = Field(default=64, gt=0, le=MAX_SPP)
     #: How next-event estimation picks a light: ``uniform`` (Mitsuba's default, each emitter
-    #: alike) or ``contribution`` (in proportion to an estimate of the irradiance each gives
-    #: at the camera's target, :func:`render.scene.emitter_weights`).
-    emitter_sampling: Literal["uniform", "contribution"] = "uniform"
+    #: alike), ``contribution`` (in proportion to an estimate of the irradiance each gives
+    #: at the camera's target, :func:`render.scene.emitter_weights`) or ``local`` (the
+    #: ``tearpath`` integrator's estimate at each shading point, :mod:`render.integrator`;
+    #: another integrator takes ``contribution`` instead).
+    emitter_sampling: Literal["uniform", "contribution", "local"] = "uniform"
     #: ``tearpath`` (:mod:`render.integrator`): ``path`` with shadow rays that see through tears.
     integrator: Literal["path", "volpath", "tearpath"] = "path"
     max_depth: Integer = Field(default=8, ge=1, le=1024)
+    #: The path depth from which Russian roulette may end a path (Mitsuba's ``rr_depth``;
+    #: unbiased at any value, fewer deep bounces traced the lower it is).
+    rr_depth: Integer = Field(default=5, ge=1, le=1024)
     rfilter: Literal["box", "gaussian", "tent"] = "box"
     variant: str = "auto"
     seed: Seed = 0
@@ -171,6 +176,8 @@ class RenderSettings(Model):
             data.pop("variance", None)
         if self.emitter_sampling == "uniform":  # as before the setting: the same ids
             data.pop("emitter_sampling", None)
+        if self.rr_depth == 5:  # Mitsuba's default, as before the setting
+            data.pop("rr_depth", None)
         return data
 
     @field_validator("resolution")
