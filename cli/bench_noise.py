@@ -141,23 +141,24 @@ def spp_for(target: float, spps, noise) -> float:
     return float(np.exp(x[-1] - 2.0 * (t - y[-1])))
 
 
-def _mitsuba_setting(root: Path, overrides: dict, spps, face_box: list, mask_box: list) -> dict:
+def _frame(root: Path):
+    """The bench scene's geometry at ``TIME`` (the same for every render setting)."""
+    from cli.jobs import FaceCache
     from fxgen.frames import FrameSource
+
+    stim = _stimulus(root, {}, 16, SEEDS[0])
+    return FrameSource.for_stimulus(stim, FaceCache(None).get(stim)).at(TIME)
+
+
+def _mitsuba_setting(root: Path, overrides: dict, spps, frame) -> dict:
+    """{spp: ([lum A, lum B], seconds)} of fxgen's renders of ``frame`` at one setting."""
     from render.pair import Renderer
 
     out = {}
     for spp in spps:
         lum, secs = [], []
         for k, seed in enumerate(SEEDS):
-            stim = _stimulus(root, overrides, spp, seed)
-            if not face_box:
-                from cli.jobs import FaceCache
-
-                face_box.append(FaceCache(None).get(stim))
-            frame = FrameSource.for_stimulus(stim, face_box[0]).at(TIME)
-            renderer = Renderer(stim, pairs=False)
-            if not mask_box:
-                mask_box.append(_skin_mask(renderer, frame))
+            renderer = Renderer(_stimulus(root, overrides, spp, seed), pairs=False)
             img = renderer.render(frame, with_tear=True)
             lum.append(luminance(img.rgba))
             if k == len(SEEDS) - 1:  # the first render of a setting and spp compiles kernels
@@ -166,21 +167,19 @@ def _mitsuba_setting(root: Path, overrides: dict, spps, face_box: list, mask_box
     return out
 
 
-def _cycles_settings(root: Path, python: str, settings, face_box: list, quick: bool) -> dict:
-    """{label: {spp: ([lum A, lum B], seconds)}} of Cycles' renders of the bench scene, for
-    each of ``settings`` (one Blender process: the scene is built once)."""
-    from fxgen.frames import FrameSource
+def _cycles_settings(root: Path, python: str, settings, frame) -> dict:
+    """{label: {spp: ([lum A, lum B], seconds)}} of Cycles' renders of ``frame``, for each of
+    ``settings`` (one Blender process: the scene is built once)."""
     from render.cycles_scene import render_cycles, write_cycles_scene
     from render.pair import Renderer
 
     stim = _stimulus(root, {}, 16, SEEDS[0])
-    frame = FrameSource.for_stimulus(stim, face_box[0]).at(TIME)
     with tempfile.TemporaryDirectory(prefix="fxgen-cycles-") as tmp:
         scene_dir = write_cycles_scene(Path(tmp), Renderer(stim, pairs=False), frame)
         jobs = [{"spp": 1, "seed": 1, "out": str(Path(tmp) / "warm.exr"),
                  "cycles": dict(settings[0][1])}]  # builds the BVH, loads the kernels
         for i, (label, options, spps) in enumerate(settings):
-            for spp in (QUICK_SPP if quick else spps):
+            for spp in spps:
                 # the last seed twice: the shorter of its two renders is the time
                 for k, seed in enumerate(SEEDS + SEEDS[-1:]):
                     jobs.append({"spp": int(spp), "seed": int(seed), "setting": i,
@@ -190,7 +189,7 @@ def _cycles_settings(root: Path, python: str, settings, face_box: list, quick: b
         out = {}
         for i, (label, _, spps) in enumerate(settings):
             out[label] = {}
-            for spp in (QUICK_SPP if quick else spps):
+            for spp in spps:
                 mine = [j for j in done if j.get("setting") == i and j["spp"] == spp]
                 lum = [luminance(read_render(mine[k]["out"])) for k in range(len(SEEDS))]
                 out[label][spp] = (lum, float(min(j["seconds"] for j in mine[1:])))
@@ -229,13 +228,15 @@ def noise_bench(out_dir: Path, *, root: Path | None = None, quick: bool = False,
                 cycles_python: str | None = None, settings=SETTINGS) -> dict:
     from cli.bench import _machine
     from render.cycles_scene import find_python
+    from render.pair import Renderer
 
     root = Path(root or Path(__file__).resolve().parents[1])
-    face_box, mask_box, measured = [], [], {}
+    frame = _frame(root)
+    mask = _skin_mask(Renderer(_stimulus(root, {}, 1, SEEDS[0]), pairs=False), frame)
+    measured = {}
     for label, overrides, spps in settings:
         spps = QUICK_SPP if quick else spps
-        measured[label] = ("fxgen (Mitsuba)", _mitsuba_setting(root, overrides, spps, face_box,
-                                                               mask_box))
+        measured[label] = ("fxgen (Mitsuba)", _mitsuba_setting(root, overrides, spps, frame))
         for spp, (_, secs) in measured[label][1].items():
             print(f"{label}, {spp} spp: {secs:.2f} s", flush=True)
     python, why = find_python(cycles_python)
@@ -244,13 +245,14 @@ def noise_bench(out_dir: Path, *, root: Path | None = None, quick: bool = False,
     else:
         print(f"Cycles: {why}", flush=True)
         name = "Cycles " + why.split()[1]
-        for label, data in _cycles_settings(root, python, CYCLES_SETTINGS, face_box,
-                                            quick).items():
+        cycles = [(label, options, QUICK_SPP if quick else spps)
+                  for label, options, spps in CYCLES_SETTINGS]
+        for label, data in _cycles_settings(root, python, cycles, frame).items():
             measured[label] = (name, data)
     # the skin, where fxgen's converged image is not black
     first = next(iter(measured.values()))[1]
     ref0 = np.mean([im for lum, _ in first.values() for im in lum], axis=0)
-    m = mask_box[0] & (ref0 > 1e-4)
+    m = mask & (ref0 > 1e-4)
     rows, summary = [], []
     for label, (renderer, data) in measured.items():
         r, s = _summary(label, renderer, data, m)

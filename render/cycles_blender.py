@@ -17,7 +17,7 @@ blur, caustics on, the box pixel filter of width 1, Cycles' default sampling pat
 tree, bounces as the scene says.
 
 Materials: each Mitsuba BSDF dict becomes a node tree (``principled`` -> Principled BSDF at
-the IOR of its ``specular``, ``blendbsdf`` -> Mix Shader, ``dielectric`` -> Glass,
+the IOR of its ``specular`` (``cycles_ior``), ``blendbsdf`` -> Mix Shader, ``dielectric`` -> Glass,
 ``roughdielectric`` -> Glass with roughness sqrt(alpha), ``diffuse`` -> Diffuse, ``normalmap``
 -> Normal Map into every BSDF below it, ``hair`` -> Principled Hair (Chiang) by melanin,
 ``mesh_attribute`` -> Attribute, ``bitmap`` -> Image Texture, linear); ``homogeneous`` media ->
@@ -44,22 +44,12 @@ def _clear() -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
 
 
-def _melanin(e: float, p: float) -> tuple[float, float]:
-    q = float(e) + float(p)
-    return (0.0, 0.0) if q <= 0 else (1.0 - math.exp(-q), float(p) / q)
-
-
-def _ior_of_specular(specular: float) -> float:
-    s = math.sqrt(min(max(0.08 * float(specular), 0.0), 0.999))
-    return (1.0 + s) / (1.0 - s)
-
-
 class Materials:
     def __init__(self, arrays):
         self.arrays = arrays
         self.images: dict[str, bpy.types.Image] = {}
 
-    def image(self, key: str, wrap: str):
+    def image(self, key: str):
         if key not in self.images:
             data = np.asarray(self.arrays[key], dtype=np.float32)
             if data.ndim == 2:
@@ -99,7 +89,7 @@ class Materials:
             node = nt.nodes.new("ShaderNodeTexImage")
             wrap = {"repeat": "REPEAT", "clamp": "EXTEND", "mirror": "MIRROR"}[
                 d.get("wrap_mode", "repeat")]
-            node.image = self.image(d["data"]["array"], wrap)
+            node.image = self.image(d["data"]["array"])
             node.extension = wrap
             node.interpolation = {"nearest": "Closest"}.get(d.get("filter_type", "bilinear"),
                                                               "Linear")
@@ -132,7 +122,7 @@ class Materials:
             self._set(nt, n.inputs["Base Color"], self.texture(nt, d.get("base_color", 0.5)))
             self._set(nt, n.inputs["Roughness"], self.texture(nt, d.get("roughness", 0.5)))
             self._set(nt, n.inputs["Metallic"], self.texture(nt, d.get("metallic", 0.0)))
-            n.inputs["IOR"].default_value = _ior_of_specular(d.get("specular", 0.5))
+            n.inputs["IOR"].default_value = d["cycles_ior"]
             n.inputs["Specular IOR Level"].default_value = 0.5
             n.subsurface_method = "BURLEY"
             n.inputs["Subsurface Weight"].default_value = 0.0
@@ -190,9 +180,8 @@ class Materials:
             n = nt.nodes.new("ShaderNodeBsdfHairPrincipled")
             n.model = "CHIANG"
             n.parametrization = "MELANIN"
-            m, red = _melanin(d.get("eumelanin", 1.3), d.get("pheomelanin", 0.2))
-            n.inputs["Melanin"].default_value = m
-            n.inputs["Melanin Redness"].default_value = red
+            n.inputs["Melanin"].default_value = d["cycles_melanin"]
+            n.inputs["Melanin Redness"].default_value = d["cycles_melanin_redness"]
             n.inputs["Tint"].default_value = (1.0, 1.0, 1.0, 1.0)
             n.inputs["Roughness"].default_value = float(d.get("longitudinal_roughness", 0.3))
             n.inputs["Radial Roughness"].default_value = float(d.get("azimuthal_roughness", 0.3))

@@ -162,7 +162,14 @@ def _plain(d, arrays: _Arrays, where: str):
         if kind is not None and kind not in known:
             raise InputError(f"{where}: the Cycles export does not translate Mitsuba's "
                              f"{kind!r}; it knows {', '.join(known)}")
-        return {k: _plain(v, arrays, f"{where}.{k}") for k, v in d.items()}
+        out = {k: _plain(v, arrays, f"{where}.{k}") for k, v in d.items()}
+        # Cycles' own parameters for what its nodes take differently (see the module text)
+        if kind == "principled":
+            out["cycles_ior"] = principled_ior(d.get("specular", 0.5))
+        elif kind == "hair":
+            out["cycles_melanin"], out["cycles_melanin_redness"] = melanin(
+                d.get("eumelanin", 1.3), d.get("pheomelanin", 0.2))
+        return out
     if isinstance(d, np.ndarray):
         return {"array": arrays.add(where.rsplit(".", 1)[-1], d)}
     if isinstance(d, (list, tuple)):

@@ -332,7 +332,7 @@ def _light_table(scene) -> list[dict]:
             table.append({"kind": "other"})  # not a planar quad: no geometric estimate
             continue
         table.append({"kind": "rect", "points": [v.mean(axis=0).tolist()] + v.tolist(),
-                      "n": n.tolist(), "c": v.mean(axis=0).tolist(),
+                      "n": n.tolist(),
                       "LA": _luma(np.asarray(params["radiance.value"])) * float(
                           np.asarray(shape.surface_area()).ravel()[0])})
     return table
@@ -347,13 +347,13 @@ def _oriented_normal(si):
     return n, two_sided
 
 
-def _local_probs(table, si, active):
+def _local_probs(table, si):
     """``p_i`` for every emitter at the vertex ``si`` (list of Floats, summing to 1)."""
     n, two_sided = _oriented_normal(si)
     w, valid = [], []
     for row in table:
         if row["kind"] == "rect":
-            c, nl = mi.Point3f(row["c"]), mi.Vector3f(row["n"])
+            c, nl = mi.Point3f(row["points"][0]), mi.Vector3f(row["n"])
             front = dr.dot(si.p - c, nl) > 0.0
             acc = mi.Float(0.0)
             for q in row["points"]:
@@ -382,7 +382,7 @@ def _local_probs(table, si, active):
 def _sample_local(scene, table, si, sample, active):
     """Next-event sample of an emitter picked by :func:`_local_probs` (Mitsuba's
     ``sample_emitter_direction`` without the visibility test, with that choice)."""
-    probs = _local_probs(table, si, active)
+    probs = _local_probs(table, si)
     u = mi.Float(sample.x)
     index, lo, p = mi.UInt32(0), mi.Float(0.0), mi.Float(probs[0])
     acc = mi.Float(0.0)
@@ -404,7 +404,7 @@ def _sample_local(scene, table, si, sample, active):
 def _pdf_local(scene, table, ref, ds, active):
     """The solid-angle pdf with which :func:`_sample_local` at ``ref`` gives ``ds`` (an
     emitter a BSDF sample hit)."""
-    probs = _local_probs(table, ref, active)
+    probs = _local_probs(table, ref)
     p = mi.Float(0.0)
     emitters = scene.emitters()
     for i, pi in enumerate(probs):

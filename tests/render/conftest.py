@@ -1,7 +1,20 @@
 import pytest
 import trimesh
+from _stand_ins import drop_in_front, egg, write_mesh
 
 from fxgen.face.model import Face, Part
+
+
+@pytest.fixture(scope="module")
+def face():
+    """The egg stand-in face (``egg(4)``), built once per test module."""
+    return egg(4)
+
+
+@pytest.fixture(scope="module")
+def drop_file(face, tmp_path_factory):
+    """A PLY drop in front of the egg (``drop_in_front(face, 10, 5)``), once per test module."""
+    return write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path_factory.mktemp("tears") / "drop.ply")
 
 
 @pytest.fixture(scope="session")

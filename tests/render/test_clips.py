@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _stand_ins import CLOSE_CAMERA, egg, two_drop_study
+from _stand_ins import CLOSE_CAMERA, two_drop_study
 
 from cli.jobs import run_study
 from fxgen.errors import InputError
@@ -20,11 +20,6 @@ def _clip_study(tmp_path, face, times="[0.5, { clip = [0.0, 0.3], fps = 10 }]", 
     return two_drop_study(tmp_path, face, name="clippy", times=times, extra=extra,
                           description="two drops on an egg, as stills and clips",
                           filename="clips.toml")
-
-
-@pytest.fixture(scope="module")
-def face():
-    return egg(4)
 
 
 @pytest.fixture(scope="module")

@@ -10,20 +10,10 @@ import os
 
 import numpy as np
 import pytest
-from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, frame, stimulus, write_mesh
+from _stand_ins import CLOSE_CAMERA, frame, stimulus
 
 from fxgen.errors import InputError
 from render import cycles_scene as cs
-
-
-@pytest.fixture(scope="module")
-def face():
-    return egg(4)
-
-
-@pytest.fixture(scope="module")
-def drop_file(face, tmp_path_factory):
-    return write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path_factory.mktemp("tears") / "drop.ply")
 
 
 def _stim(face, drop_file, **render):

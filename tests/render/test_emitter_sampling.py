@@ -6,21 +6,11 @@ and the pair still identical outside its difference mask. Russian roulette's ``r
 
 import numpy as np
 import pytest
-from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, frame, stimulus, write_mesh
+from _stand_ins import CLOSE_CAMERA, frame, stimulus
 from scipy import stats
 
 from fxgen.spec.scene import LightRig
 from render.scene import MIN_EMITTER_SHARE, emitter_weights
-
-
-@pytest.fixture(scope="module")
-def face():
-    return egg(4)
-
-
-@pytest.fixture(scope="module")
-def drop_file(face, tmp_path_factory):
-    return write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path_factory.mktemp("tears") / "drop.ply")
 
 
 STUDIO = {
@@ -136,7 +126,7 @@ def test04_the_setting_is_kept_out_of_ids_while_uniform():
     assert RenderSettings(rr_depth=3).model_dump()["rr_depth"] == 3
 
 
-def test05_roulette_depth_and_local_selection_reach_the_integrator():
+def test05_roulette_depth_and_local_selection_reach_the_integrator(variant):
     from fxgen.spec.scene import RenderSettings
     from render.scene import integrator_dict
 
@@ -185,7 +175,7 @@ def test06_local_choice_follows_each_points_irradiance(variant):
     normals = [[0.0, 0.0, 1.0], [0.0, 0.6, 0.8], [0.0, 0.0, 1.0]]
     _, table, si = _rig_scene(lights, points, normals)
     assert [row["kind"] for row in table] == ["rect", "rect", "env"]
-    probs = np.array([np.asarray(p, float) for p in _local_probs(table, si, mi.Bool(True))])
+    probs = np.array([np.asarray(p, float) for p in _local_probs(table, si)])
     assert np.allclose(probs.sum(axis=0), 1.0, atol=1e-6)
     assert probs[1, 2] == 0.0 and probs[0, 2] > 0.0 and probs[2, 2] > 0.0
 

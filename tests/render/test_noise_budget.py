@@ -5,7 +5,7 @@ import logging
 from dataclasses import replace
 
 import pytest
-from _stand_ins import CLOSE_CAMERA, drop, drop_in_front, egg, write_mesh
+from _stand_ins import CLOSE_CAMERA, drop, drop_in_front, write_mesh
 
 from cli.noise import choose_spp, draw_sample, flip_in_tear, reference_seed
 from fxgen.errors import InputError
@@ -40,11 +40,6 @@ times = {times}
 
 def _with_budget(study, flip_max):
     return study.model_copy(update={"noise": study.noise.model_copy(update={"flip_max": flip_max})})
-
-
-@pytest.fixture(scope="module")
-def face():
-    return egg(4)
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from _stand_ins import CLOSE_CAMERA, drop, drop_in_front, egg, film, pair_files, read_pair, stimulus, write_mesh
+from _stand_ins import CLOSE_CAMERA, drop, drop_in_front, film, pair_files, read_pair, stimulus, write_mesh
 from cli.jobs import render_stimulus
 from fxgen.errors import InputError
 from fxgen.proximity import check_tears_outside_skin
@@ -13,16 +13,6 @@ from fxgen.spec import load_stimulus
 from outputs import images
 
 SMALL = {"resolution": [64, 64], "spp": 16}
-
-
-@pytest.fixture(scope="module")
-def face():
-    return egg(4)
-
-
-@pytest.fixture(scope="module")
-def drop_file(face, tmp_path_factory):
-    return write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path_factory.mktemp("tears") / "drop.ply")
 
 
 def spec_file(tmp_path, body: str):

@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from _stand_ins import egg, two_drop_study
+from _stand_ins import two_drop_study
 from cli.jobs import run_study
 from fxgen.errors import InputError
 from fxgen.spec.study import expand, load_study
@@ -15,11 +15,6 @@ from fxgen.spec.study import expand, load_study
 
 def _study(tmp_path, face, extra=""):
     return two_drop_study(tmp_path, face, extra=extra)
-
-
-@pytest.fixture(scope="module")
-def face():
-    return egg(4)
 
 
 @pytest.fixture(scope="module")

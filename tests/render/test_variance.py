@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, frame, read_pair, stimulus, write_mesh
+from _stand_ins import CLOSE_CAMERA, drop_in_front, frame, read_pair, stimulus, write_mesh
 from cli.jobs import render_stimulus, run_study
 from fxgen.errors import InputError
 from fxgen.spec.scene import AreaLight, CameraPreset, LightRig, RenderSettings
@@ -17,16 +17,6 @@ from outputs.results import variance_name
 SMALL = {"resolution": [64, 64], "spp": 16}
 #: The two-valued scene's emitter radiance (a sample sees it or nothing).
 PANEL = (2.0, 1.0, 0.5)
-
-
-@pytest.fixture(scope="module")
-def face():
-    return egg(4)
-
-
-@pytest.fixture(scope="module")
-def drop_file(face, tmp_path_factory):
-    return write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path_factory.mktemp("tears") / "drop.ply")
 
 
 def _drop_stimulus(face, drop_file, **render):
