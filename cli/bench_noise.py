@@ -18,19 +18,21 @@ and ``B``, have ``E[(A - B)^2] = 2 var``, so the relative RMSE is
 renderer (each setting renders the same image in the mean, the integrators being unbiased).
 
 The time: a render's own time (``mi.render``; Cycles' ``bpy.ops.render.render`` with the
-scene built and its BVH kept, persistent data), the shorter of two renders after the first of
-a setting and spp (which compiles kernels). Per setting, time is fitted as ``a + b spp`` (a
-start-up cost and a cost per sample) and the noise interpolated between the measured spp on
-log-log axes (beyond the largest, falling as 1/sqrt(spp)); the spp that reaches a target
+scene built and its BVH kept, persistent data), the shorter of two renders of one loaded scene
+(the last seed's: its first render may compile kernels, the second never does). Per setting,
+time is fitted as ``a + b spp`` (a start-up cost and a cost per sample) and the noise
+interpolated between the measured spp on log-log axes (beyond the largest, falling as 1/sqrt(spp)); the spp that reaches a target
 rRMSE (0.05, 0.02) and its time follow. ``rRMSE x sqrt(s)`` is the issue's figure of merit
 per measured row.
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import tempfile
 import time as _time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -39,24 +41,35 @@ SCENE = "scenes/stimuli/drip_closeup_pair.toml"
 TIME = 0.3
 RESOLUTION = (384, 384)
 SEEDS = (11, 23)
-#: (label, render overrides, spp measured). The first is "before" (this bench's baseline); the
-#: one marked default is the stimulus preset's setting.
+#: The code paths a setting may take back to what fxgen did before: ``split_skin``
+#: (:data:`render.scene.SPLIT_SKIN`: the skin split where its blend weights are constant) and
+#: ``skin_diffuse_sampling_rate`` (:data:`render.materials.SKIN_DIFFUSE_SAMPLING_RATE`).
+BEFORE_CODE = {"split_skin": False, "skin_diffuse_sampling_rate": 1.0}
+#: (label, render overrides, spp measured, code paths). The first is "before" (this bench's
+#: baseline); the one marked default is the stimulus preset's setting and today's code.
 SETTINGS = (
     ("uniform lights, stratified (before)", {"emitter_sampling": "uniform", "sampler": "stratified"},
-     (16, 64)),
+     (16, 64), BEFORE_CODE),
     ("contribution lights, stratified", {"emitter_sampling": "contribution",
-                                         "sampler": "stratified"}, (16, 64)),
+                                         "sampler": "stratified"}, (16, 64), BEFORE_CODE),
     ("contribution lights, ldsampler", {"emitter_sampling": "contribution",
-                                        "sampler": "ldsampler"}, (16, 64)),
+                                        "sampler": "ldsampler"}, (16, 64), BEFORE_CODE),
     ("contribution lights, multijitter", {"emitter_sampling": "contribution",
-                                          "sampler": "multijitter"}, (16, 64)),
+                                          "sampler": "multijitter"}, (16, 64), BEFORE_CODE),
     ("local lights, multijitter", {"emitter_sampling": "local", "sampler": "multijitter"},
-     (16, 64)),
-    ("local lights, multijitter, roulette from depth 3",
-     {"emitter_sampling": "local", "sampler": "multijitter", "rr_depth": 3}, (16, 64)),
-    ("contribution lights, multijitter, roulette from depth 3 (default)",
-     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3},
-     (16, 64, 256)),
+     (16, 64), BEFORE_CODE),
+    ("contribution lights, multijitter, roulette from depth 3",
+     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}, (16, 64),
+     BEFORE_CODE),
+    ("+ the skin split where its blend weights are constant",
+     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}, (16, 64),
+     {"split_skin": True, "skin_diffuse_sampling_rate": 1.0}),
+    ("+ the skin's diffuse lobe sampled 9 times as often as its specular one",
+     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}, (16, 64),
+     {}),
+    ("+ roulette from depth 2 (default)",
+     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 2},
+     (16, 64, 256), {}),
 )
 #: (label, Cycles settings, spp measured): the first, unbiased, is what fxgen is compared with;
 #: the second is Blender's own defaults, which clamp indirect light and blur glossy paths
@@ -93,10 +106,11 @@ def _skin_mask(renderer, frame) -> np.ndarray:
     d["sensor"] = {**d["sensor"], "sampler": {"type": "independent", "sample_count": 1}}
     scene = load_scene(d)
     # Mitsuba 3.9.1's shape_index: 1 + the shape's place among the shapes that emit nothing
-    # (0: no hit), measured on this scene
+    # (0: no hit), measured on this scene; the skin is split in parts (render.split)
     ids = [s.id() for s in scene.shapes() if not s.is_emitter()]
     img = np.asarray(mi.render(scene, spp=1))
-    mask = np.isclose(img[..., -1], float(ids.index("skin") + 1))
+    skin = [i + 1.0 for i, key in enumerate(ids) if key == "skin" or key.startswith("skin_")]
+    mask = np.isin(np.rint(img[..., -1]), skin)
     if mask.mean() < 0.3:
         raise RuntimeError(f"the skin mask covers {mask.mean():.1%} of the image: the "
                            "shape_index numbering is not what this benchmark assumes")
@@ -150,19 +164,47 @@ def _frame(root: Path):
     return FrameSource.for_stimulus(stim, FaceCache(None).get(stim)).at(TIME)
 
 
-def _mitsuba_setting(root: Path, overrides: dict, spps, frame) -> dict:
-    """{spp: ([lum A, lum B], seconds)} of fxgen's renders of ``frame`` at one setting."""
+@contextmanager
+def code_paths(split_skin: bool | None = None, skin_diffuse_sampling_rate: float | None = None):
+    """Within the block, renders take the given code paths (see :data:`BEFORE_CODE`)."""
+    from render import materials, scene
+
+    saved = scene.SPLIT_SKIN, materials.SKIN_DIFFUSE_SAMPLING_RATE
+    try:
+        if split_skin is not None:
+            scene.SPLIT_SKIN = bool(split_skin)
+        if skin_diffuse_sampling_rate is not None:
+            materials.SKIN_DIFFUSE_SAMPLING_RATE = float(skin_diffuse_sampling_rate)
+        yield
+    finally:
+        scene.SPLIT_SKIN, materials.SKIN_DIFFUSE_SAMPLING_RATE = saved
+
+
+def _mitsuba_setting(root: Path, overrides: dict, spps, frame, code=None) -> dict:
+    """{spp: ([lum A, lum B], seconds)} of fxgen's renders of ``frame`` at one setting, with
+    the code paths ``code`` (:func:`code_paths`)."""
+    with code_paths(**(code or {})):
+        return _mitsuba_renders(root, overrides, spps, frame)
+
+
+def _mitsuba_renders(root: Path, overrides: dict, spps, frame) -> dict:
+    from render.live import LiveScene
     from render.pair import Renderer
 
     out = {}
     for spp in spps:
         lum, secs = [], []
         for k, seed in enumerate(SEEDS):
-            renderer = Renderer(_stimulus(root, overrides, spp, seed), pairs=False)
-            img = renderer.render(frame, with_tear=True)
-            lum.append(luminance(img.rgba))
-            if k == len(SEEDS) - 1:  # the first render of a setting and spp compiles kernels
-                secs += [img.seconds, renderer.render(frame, with_tear=True).seconds]
+            gc.collect()  # the last scene freed before the next loads
+            live = LiveScene(Renderer(_stimulus(root, overrides, spp, seed), pairs=False), frame,
+                             True)
+            try:
+                img = live.render()
+                lum.append(luminance(img.rgba))
+                if k == len(SEEDS) - 1:  # a loaded scene's first render may compile
+                    secs += [img.seconds, live.render().seconds]  # kernels: the shorter
+            finally:
+                live.close()
         out[spp] = (lum, float(np.min(secs)))
     return out
 
@@ -234,9 +276,9 @@ def noise_bench(out_dir: Path, *, root: Path | None = None, quick: bool = False,
     frame = _frame(root)
     mask = _skin_mask(Renderer(_stimulus(root, {}, 1, SEEDS[0]), pairs=False), frame)
     measured = {}
-    for label, overrides, spps in settings:
+    for label, overrides, spps, code in settings:
         spps = QUICK_SPP if quick else spps
-        measured[label] = ("fxgen (Mitsuba)", _mitsuba_setting(root, overrides, spps, frame))
+        measured[label] = ("fxgen (Mitsuba)", _mitsuba_setting(root, overrides, spps, frame, code))
         for spp, (_, secs) in measured[label][1].items():
             print(f"{label}, {spp} spp: {secs:.2f} s", flush=True)
     python, why = find_python(cycles_python)

@@ -1,7 +1,9 @@
 """Animations: one scene brought to each frame, updating it in place between frames.
 
 Update strategy (``mode="inplace"``, the default). The scene is loaded once. Each frame writes
-the skin's new vertex positions and wetness, and each tear's new vertices, faces and normals,
+the skin's new vertex positions, normals and wetness (into each of its parts,
+:mod:`render.split`, with the part's faces under the new wetness), and each tear's new
+vertices, faces and normals,
 through ``mi.traverse(scene)`` (:func:`render.mesh_adapter.set_scene_geometry`) and one
 ``params.update()``, which rebuilds the BVH and never recompiles the render kernel. On a face
 with blendshapes the parts (eyeballs, teeth, gums) move with the expression and are written the
@@ -10,8 +12,8 @@ curves (:mod:`render.hair`) follow the skin: their control points are rebuilt on
 skin and written the same way (same curves, new positions). Mitsuba 3.9.1
 accepts a *different* vertex and face count through these parameters (measured: a mesh grown
 from 162 to 642 vertices and back renders right), so a growing tear is updated in place too.
-Only when the *set* of tears changes (a tear appears, or a drop falls out of existence) is the
-scene rebuilt, with ``mi.load_dict``. ``mode="rebuild"`` rebuilds every frame (for comparison).
+Only when the *set* of tears changes (a tear appears, or a drop falls out of existence), or the
+wetness splits the skin into other parts, is the scene rebuilt, with ``mi.load_dict``. ``mode="rebuild"`` rebuilds every frame (for comparison).
 
 This module renders; writing the frames is :mod:`outputs`' (the command line runs the loop).
 """
@@ -24,7 +26,7 @@ import numpy as np
 
 from fxgen.errors import InputError
 from render.pair import Renderer, render_image
-from render.scene import load_scene, tear_key
+from render.scene import load_scene, skin_parts, tear_key
 
 __all__ = ["MODES", "AnimationScene"]
 
@@ -54,7 +56,9 @@ class AnimationScene:
     def _load(self, frame) -> None:
         s0 = _time.perf_counter()
         # No moments: an animation writes display frames only, no variance image.
-        scene_dict = self.renderer.scene_dict(frame, with_tear=True, moments=False)
+        specs = self.renderer.shape_specs(frame, with_tear=True)
+        self.skin = skin_parts(specs[0])  # specs[0] is the skin
+        scene_dict = self.renderer.scene_dict(frame, with_tear=True, moments=False, specs=specs)
         s1 = _time.perf_counter()
         self.scene = load_scene(scene_dict)
         self.params = None
@@ -70,24 +74,30 @@ class AnimationScene:
 
         names = tuple(name for name, _ in frame.tears)
         self.rebuilt = self.scene is None or self.mode == "rebuild" or names != self.tear_names
-        if self.rebuilt:
-            self.scene = None  # free the old scene before loading the new one
-            self._load(frame)
-            return True
         start = _time.perf_counter()
-        if self.params is None:
-            self.params = mi.traverse(self.scene)
-        attrs = None
-        if self.has_wetness:
+        attrs = parts = None
+        if not self.rebuilt and self.has_wetness:
             from render.materials import SUBMERGED_ATTRIBUTE
             from render.submersion import submerged_weight
 
             attrs = {"vertex_wetness": np.clip(frame.wetness, 0, 1),
                      SUBMERGED_ATTRIBUTE: submerged_weight(frame.face.skin.vertices, frame.tears)}
-        # No normals: Mitsuba recomputes them (area-weighted, in drjit) whenever positions
-        # change, measured equal to trimesh's to 1.5e-7 and far faster than trimesh here.
-        set_scene_geometry(self.params, "skin", frame.face.skin.vertices, attributes=attrs,
-                           update=False)
+        if not self.rebuilt:
+            parts = self.skin.faces(attrs)  # the skin's parts under this frame's wetness
+            self.rebuilt = parts is None  # other parts than the loaded scene's
+        if self.rebuilt:
+            self.scene = None  # free the old scene before loading the new one
+            self._load(frame)
+            return True
+        if self.params is None:
+            self.params = mi.traverse(self.scene)
+        # The skin's parts share its vertices, each with its own faces: the normals are
+        # written (Mitsuba would recompute each part's from its own faces, wrong at its edges).
+        normals = frame.face.skin.vertex_normals
+        for key, faces in parts:
+            set_scene_geometry(self.params, key, frame.face.skin.vertices,
+                               faces if attrs is not None else None, normals, attributes=attrs,
+                               update=False)
         for name, mesh in frame.tears:
             set_scene_geometry(self.params, tear_key(name), mesh.vertices, mesh.faces,
                                mesh.vertex_normals, update=False)

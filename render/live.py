@@ -6,7 +6,9 @@ maps, then a kernel compile when the new scene's objects are new to drjit) cost 
 renders. A :class:`LiveScene` loads the scene of one *layout* (:func:`layout_key`: the face, the
 camera, lights and render settings, the skin model, and which tears are in the scene) once and
 writes only what changes from image to image through ``mi.traverse``: the skin's vertex
-positions and normals, its wetness and where it lies under water, the tears' meshes (vertex
+positions and normals, its wetness and where it lies under water (and so which triangles fall
+in which of its parts, :mod:`render.split`; an image whose wetness makes other parts is loaded
+anew), the tears' meshes (vertex
 and face counts may change), the parts a face's blendshapes move, the hair's control points;
 one ``params.update()`` rebuilds the BVH. The tear mask, depth and normals come out of the
 same render (the ``primaryaov`` integrator, :mod:`render.integrator`).
@@ -43,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fxgen.errors import InputError
+from render.scene import skin_parts
 
 __all__ = ["MODES", "LiveScene", "SceneKeeper", "Stages", "layout_key"]
 
@@ -126,7 +129,10 @@ class LiveScene:
         self.key = layout_key(renderer, frame, with_tear)
         self.face = frame.face.rest_face  # kept alive: compared by identity
         self.with_tear = bool(with_tear)
-        self.scene = load_scene(renderer.scene_dict(frame, with_tear=with_tear, aovs=True))
+        specs = renderer.shape_specs(frame, with_tear=with_tear)
+        self.skin = skin_parts(specs[0])  # specs[0] is the skin
+        self.scene = load_scene(renderer.scene_dict(frame, with_tear=with_tear, aovs=True,
+                                                    specs=specs))
         self.params = None
         self.load_s = _time.perf_counter() - start
         self.upload_s = self.update_s = 0.0
@@ -137,9 +143,11 @@ class LiveScene:
         return (frame.face.rest_face is self.face
                 and layout_key(renderer, frame, with_tear) == self.key)
 
-    def _geometry(self, frame) -> _Geometry:
+    def _geometry(self, frame) -> _Geometry | None:
         """What changes from image to image: see the module text. Equal to what
-        :func:`render.scene.shape_specs` puts in a fresh scene of the image."""
+        :func:`render.scene.shape_specs` puts in a fresh scene of the image (the skin's parts,
+        :mod:`render.split`, with their faces under the image's wetness); None when the
+        image's wetness splits the skin into other parts than the loaded ones."""
         from render.materials import SUBMERGED_ATTRIBUTE, UNRENDERED_PART_MATERIALS
         from render.scene import tear_key
         from render.submersion import submerged_weight
@@ -153,7 +161,13 @@ class LiveScene:
             w = np.zeros(len(face.skin.vertices), np.float32) if wet is None else wet
             attrs = {"vertex_wetness": np.clip(np.asarray(w, np.float32), 0.0, 1.0),
                      SUBMERGED_ATTRIBUTE: submerged_weight(face.skin.vertices, tears)}
-        out.meshes.append(("skin", face.skin.vertices, None, face.skin.vertex_normals, attrs))
+        # the skin's parts: the same vertices, each its own faces (they move with the wetness)
+        parts = self.skin.faces(attrs)
+        if parts is None:
+            return None
+        for key, faces in parts:
+            out.meshes.append((key, face.skin.vertices, faces if attrs is not None else None,
+                               face.skin.vertex_normals, attrs))
         for name, mesh in tears:
             out.meshes.append((tear_key(name), mesh.vertices, mesh.faces, mesh.vertex_normals,
                                None))
@@ -165,8 +179,10 @@ class LiveScene:
         out.hair = self.renderer.hair_specs(frame)
         return out
 
-    def update(self, renderer, frame, with_tear: bool) -> None:
-        """Bring the scene to ``frame``'s image (:meth:`accepts` must hold)."""
+    def update(self, renderer, frame, with_tear: bool) -> bool:
+        """Bring the scene to ``frame``'s image (:meth:`accepts` must hold); False (the scene
+        untouched) when the image's wetness splits the skin into other parts, which needs a
+        scene loaded anew."""
         import mitsuba as mi
 
         from render.hair import set_scene_hair
@@ -177,6 +193,8 @@ class LiveScene:
         self.renderer = renderer
         start = _time.perf_counter()
         geometry = self._geometry(frame)
+        if geometry is None:
+            return False
         if self.params is None:
             self.params = mi.traverse(self.scene)
         for key, vertices, faces, normals, attrs in geometry.meshes:
@@ -193,6 +211,7 @@ class LiveScene:
             self.params.update()
         self.upload_s, self.update_s = mid - start, _time.perf_counter() - mid
         self.images += 1
+        return True
 
     def render(self):
         """The image the scene is at now (:class:`render.pair.Image`)."""
@@ -226,8 +245,8 @@ class SceneKeeper:
     def image(self, renderer, frame, *, with_tear: bool):
         """``frame``'s image with or without its tears (:class:`render.pair.Image`)."""
         live = self.live
-        if live is not None and self.mode == "inplace" and live.accepts(renderer, frame, with_tear):
-            live.update(renderer, frame, with_tear)
+        if (live is not None and self.mode == "inplace" and live.accepts(renderer, frame, with_tear)
+                and live.update(renderer, frame, with_tear)):
             self.updates += 1
             self.stages.add("scene_upload", live.upload_s)
             self.stages.add("scene_update", live.update_s)

@@ -179,8 +179,21 @@ def _base_color(tone: float, albedo_attribute: str | None, scale: float = 1.0) -
     return {"type": "mesh_attribute", "name": albedo_attribute, "scale": float(scale)}
 
 
+#: How much more often the skin's principled BSDF samples its diffuse lobe than its specular
+#: one (Mitsuba's ``diffuse_reflectance_sampling_rate``; its default, 1, samples them half and
+#: half). Dry skin reflects about 3 % at its surface against an albedo of 0.1 to 0.6, so half
+#: the BSDF samples went to a lobe that carries a few percent of the light. Measured on the eye
+#: close-up of ``fxgen bench noise`` at 64 spp (relative RMSE on the skin, two seeds): 0.0358
+#: at 1, 0.0332 at 4, 0.0325 at 9, 0.0328 at 16, 0.0330 at 30, the mean unchanged (the rate
+#: moves samples, not the light: unbiased at any value). Damp skin, whose glossy film is
+#: the wet look, keeps Mitsuba's default.
+SKIN_DIFFUSE_SAMPLING_RATE = 9.0
+
+
 def skin_bsdf(tone: float, *, roughness: float = 0.45, albedo_attribute: str | None = None) -> dict:
-    """The fast default skin: a principled BSDF with skin's IOR and a moderate roughness.
+    """The fast default skin: a principled BSDF with skin's IOR and a moderate roughness,
+    sampling its diffuse lobe :data:`SKIN_DIFFUSE_SAMPLING_RATE` times as often as its
+    specular one.
 
     With ``albedo_attribute`` the base colour is read per vertex from that mesh attribute
     (see :func:`skin_albedo_map`) instead of the uniform tone.
@@ -190,6 +203,7 @@ def skin_bsdf(tone: float, *, roughness: float = 0.45, albedo_attribute: str | N
         "base_color": _base_color(tone, albedo_attribute),
         "roughness": float(roughness),
         "specular": _principled_specular(SKIN_IOR),
+        "diffuse_reflectance_sampling_rate": SKIN_DIFFUSE_SAMPLING_RATE,
     }
 
 
@@ -263,6 +277,7 @@ def damp_skin_bsdf(tone: float, *, albedo_attribute: str | None = None) -> dict:
     bsdf = skin_bsdf(tone, roughness=WET_ROUGHNESS)
     bsdf["base_color"] = _scaled_base_color(tone, albedo_attribute, damp_skin_factor(tone))
     bsdf["specular"] = _principled_specular(WATER_IOR)
+    del bsdf["diffuse_reflectance_sampling_rate"]  # the film's gloss is the wet look
     return bsdf
 
 

@@ -10,7 +10,10 @@ with the tear's wetness in one image and zero wetness in the other), loaded with
 ``optimize=False``. Mitsuba's samplers draw a pixel's random numbers from (seed, pixel, sample
 index) alone, so a path that never meets the tear (nor its wetness) computes the same numbers
 in both images, bit for bit. The difference mask says where that does not hold. The
-without-tear image does not depend on the tears, so one may serve several pairs.
+without-tear image does not depend on the tears, so one may serve several pairs. The skin is
+split for rendering by where its blend weights are constant (:mod:`render.split`): a triangle's
+part depends on its own weights alone, so the triangles the tear does not wet have the same
+BSDF in both images.
 
 Masks and AOVs from the render. In the JIT variants every stimulus image is rendered through
 the ``primaryaov`` integrator (:mod:`render.integrator`), which traces the tear mask's cells
@@ -38,7 +41,7 @@ import numpy as np
 from fxgen.errors import InputError
 from fxgen.spec.scene import MASK_SUBPIXELS
 from render.masks import difference_mask
-from render.scene import build_shapes, scene_dict, shape_specs
+from render.scene import build_shapes, render_specs, scene_dict, shape_specs
 from render.variants import use_variant
 
 __all__ = ["Image", "Pair", "Renderer", "per_sample_variance", "render_estimate",
@@ -244,8 +247,9 @@ class Renderer:
         """The meshes of one image: the tears and their wetness only ``with_tear``.
 
         The wet-skin BSDF is used in both images of a stimulus that has tears (zero wetness in
-        the without-tear one), so the skin's code path and random-number use are the same in
-        both.
+        the without-tear one). Split for rendering (:mod:`render.split`), every triangle the
+        tear does not wet falls in the same part, with the same BSDF, in both images, so the
+        skin's code path and random-number use are the same in both there.
         """
         has_tears = bool(self.stim.tears)
         return shape_specs(
@@ -265,14 +269,18 @@ class Renderer:
         return hair_specs(frame.face)
 
     def scene_dict(self, frame, *, with_tear: bool = True, moments: bool | None = None,
-                   aovs: bool = False) -> dict:
-        """The Mitsuba scene dict of one image (meshes built through the mesh adapter, hair
-        curves through :mod:`render.hair`); ``moments`` (default: ``render.variance``) wraps
-        the integrator for the variance image, ``aovs`` (in JIT variants) in ``primaryaov`` for
-        the mask, depth and normals from the render (see the module text)."""
+                   aovs: bool = False, specs=None) -> dict:
+        """The Mitsuba scene dict of one image (meshes built through the mesh adapter, the skin
+        split by :func:`render.scene.render_specs`, hair curves through :mod:`render.hair`);
+        ``specs``: the image's :meth:`shape_specs` where the caller has them. ``moments``
+        (default: ``render.variance``) wraps the integrator for the variance image, ``aovs``
+        (in JIT variants) in ``primaryaov`` for the mask, depth and normals from the render
+        (see the module text)."""
         from render.hair import build_hair_shapes
 
-        shapes = build_shapes(self.shape_specs(frame, with_tear=with_tear))
+        if specs is None:
+            specs = self.shape_specs(frame, with_tear=with_tear)
+        shapes = build_shapes(render_specs(specs))
         shapes.update(build_hair_shapes(self.hair_specs(frame)))
         moments = self.settings.variance if moments is None else bool(moments)
         return scene_dict(self.stim.camera, self.stim.lights, self.settings, shapes,

@@ -1,6 +1,7 @@
 """Pure builders from presets to Mitsuba scene dicts (the ``mi.load_dict`` convention).
 
 :func:`shape_specs` turns a face, its tears and the skin's wetness into plain mesh records;
+:func:`render_specs` splits the skin of those for rendering (:mod:`render.split`);
 :func:`build_shapes` makes Mitsuba meshes of them (through :mod:`render.mesh_adapter`); the
 rest are plain dicts that can be checked without rendering. Transforms need a Mitsuba variant
 set.
@@ -305,6 +306,33 @@ def shape_specs(face, *, tears=(), wetness=None, skin_model: str = "principled",
                              mesh.vertex_normals,
                              materials.part_bsdf(part.material, textures=textures), uv=uv))
     return out
+
+
+#: The skin's per-vertex weights that a tear sets: a triangle where either is not 0 keeps the
+#: skin's whole BSDF tree when the skin is split (:func:`render_specs`).
+TEAR_WEIGHTS = (materials.WETNESS_ATTRIBUTE, materials.SUBMERGED_ATTRIBUTE)
+
+
+#: Whether renderers split the skin (:func:`render_specs`); ``fxgen bench noise`` turns it off
+#: to measure the whole tree on every triangle, as fxgen rendered before.
+SPLIT_SKIN = True
+
+
+def render_specs(specs) -> list[ShapeSpec]:
+    """``specs`` as a renderer loads them: the skin split into parts by where its blend weights
+    are constant (:mod:`render.split`), every other mesh as it is. Exports keep the whole skin."""
+    from render.split import split_spec
+
+    return [p for s in specs for p in (split_spec(s, whole=TEAR_WEIGHTS)
+                                       if s.key == "skin" and SPLIT_SKIN else [s])]
+
+
+def skin_parts(spec):
+    """The skin ``spec`` as :func:`render_specs` loads it, for writing new weights in place
+    (:class:`render.split.SplitMesh`)."""
+    from render.split import SplitMesh
+
+    return SplitMesh(spec, whole=TEAR_WEIGHTS, split=SPLIT_SKIN)
 
 
 def build_shapes(specs) -> dict:
