@@ -16,6 +16,8 @@ import gc
 import json
 import logging
 import resource
+import signal
+import threading
 import time as _time
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
@@ -72,11 +74,38 @@ def interrupted_by_user(err: BaseException) -> bool:
     return False
 
 
+#: Set by :func:`note_ctrl_c`'s handler when Ctrl-C arrives, whatever becomes of the
+#: KeyboardInterrupt it raises: native code that checks for signals while it runs may clear
+#: the exception, and a Ctrl-C must still stop the run (:func:`check_ctrl_c`).
+_CTRL_C = threading.Event()
+
+
+def _on_ctrl_c(signum, frame):
+    _CTRL_C.set()
+    signal.default_int_handler(signum, frame)
+
+
+def note_ctrl_c() -> None:
+    """Have Ctrl-C noted (:data:`_CTRL_C`) besides raising KeyboardInterrupt as Python does;
+    from the main thread (the command line does it once)."""
+    _CTRL_C.clear()  # a Ctrl-C noted in an earlier run of this process is not this run's
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _on_ctrl_c)
+
+
+def check_ctrl_c() -> None:
+    """Raise KeyboardInterrupt if Ctrl-C arrived and its exception was lost on the way."""
+    if _CTRL_C.is_set():
+        raise KeyboardInterrupt
+
+
 @contextmanager
 def stop_on_ctrl_c(message):
-    """Turn Ctrl-C (however it surfaces) into :class:`Interrupted` with ``message()``."""
+    """Turn Ctrl-C (however it surfaces, or a Ctrl-C whose exception was lost) into
+    :class:`Interrupted` with ``message()``."""
     try:
         yield
+        check_ctrl_c()
     except (KeyboardInterrupt, RuntimeError) as err:
         if interrupted_by_user(err):
             raise Interrupted(message()) from None
@@ -607,6 +636,7 @@ def _study_body(study, stimuli, folder, out, renderers, done, stages, start, *, 
         """Write what a task's parts hold (this process is the one writer)."""
         without: dict = {}
         for part in parts:
+            check_ctrl_c()
             configs[json.dumps(part.config, sort_keys=True)] = part.config
             tallies["loads"] += part.loads
             tallies["updates"] += part.updates

@@ -129,9 +129,11 @@ def test03_a_killed_study_resumes_with_what_was_finished(files, tmp_path, varian
 @pytest.mark.slow
 def test04_ctrl_c_stops_with_one_line_and_no_partial_file(files, tmp_path, variant):
     out = tmp_path / "stopped"
+    # 1024 spp: seconds of rendering are left after the first record, so Ctrl-C lands in a
+    # render (at the study's 64 spp the rest could finish before the signal arrived)
     proc = subprocess.Popen([sys.executable, "-m", "cli", "study", str(files / "study.toml"),
-                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                             "--out", str(out), "--spp", "1024"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
     _wait_for_record(out, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
