@@ -42,9 +42,12 @@ TIME = 0.3
 RESOLUTION = (384, 384)
 SEEDS = (11, 23)
 #: The code paths a setting may take back to what fxgen did before: ``split_skin``
-#: (:data:`render.scene.SPLIT_SKIN`: the skin split where its blend weights are constant) and
-#: ``skin_diffuse_sampling_rate`` (:data:`render.materials.SKIN_DIFFUSE_SAMPLING_RATE`).
-BEFORE_CODE = {"split_skin": False, "skin_diffuse_sampling_rate": 1.0}
+#: (:data:`render.scene.SPLIT_SKIN`: the skin split where its blend weights are constant),
+#: ``skin_diffuse_sampling_rate`` (:data:`render.materials.SKIN_DIFFUSE_SAMPLING_RATE`) and
+#: ``fixed_cost_cuts`` (:data:`render.integrator.FIXED_COST_CUTS`).
+BEFORE_CODE = {"split_skin": False, "skin_diffuse_sampling_rate": 1.0, "fixed_cost_cuts": False}
+#: The code paths of the last default before the fixed cost cuts.
+BEFORE_CUTS = {"fixed_cost_cuts": False}
 #: (label, render overrides, spp measured, code paths). The first is "before" (this bench's
 #: baseline); the one marked default is the stimulus preset's setting and today's code.
 SETTINGS = (
@@ -63,11 +66,15 @@ SETTINGS = (
      BEFORE_CODE),
     ("+ the skin split where its blend weights are constant",
      {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}, (16, 64),
-     {"split_skin": True, "skin_diffuse_sampling_rate": 1.0}),
+     {"split_skin": True, "skin_diffuse_sampling_rate": 1.0, "fixed_cost_cuts": False}),
     ("+ the skin's diffuse lobe sampled 9 times as often as its specular one",
      {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}, (16, 64),
-     {}),
-    ("+ roulette from depth 2 (default)",
+     BEFORE_CUTS),
+    ("+ roulette from depth 2",
+     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 2},
+     (16, 64), BEFORE_CUTS),
+    (("+ the fixed cost a render cut (mask cells near tears only, each loop traced once, one "
+      "BSDF call a vertex) (default)"),
      {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 2},
      (16, 64, 256), {}),
 )
@@ -165,19 +172,22 @@ def _frame(root: Path):
 
 
 @contextmanager
-def code_paths(split_skin: bool | None = None, skin_diffuse_sampling_rate: float | None = None):
+def code_paths(split_skin: bool | None = None, skin_diffuse_sampling_rate: float | None = None,
+               fixed_cost_cuts: bool | None = None):
     """Within the block, renders take the given code paths (see :data:`BEFORE_CODE`)."""
-    from render import materials, scene
+    from render import integrator, materials, scene
 
-    saved = scene.SPLIT_SKIN, materials.SKIN_DIFFUSE_SAMPLING_RATE
+    saved = scene.SPLIT_SKIN, materials.SKIN_DIFFUSE_SAMPLING_RATE, integrator.FIXED_COST_CUTS
     try:
         if split_skin is not None:
             scene.SPLIT_SKIN = bool(split_skin)
         if skin_diffuse_sampling_rate is not None:
             materials.SKIN_DIFFUSE_SAMPLING_RATE = float(skin_diffuse_sampling_rate)
+        if fixed_cost_cuts is not None:
+            integrator.FIXED_COST_CUTS = bool(fixed_cost_cuts)
         yield
     finally:
-        scene.SPLIT_SKIN, materials.SKIN_DIFFUSE_SAMPLING_RATE = saved
+        scene.SPLIT_SKIN, materials.SKIN_DIFFUSE_SAMPLING_RATE, integrator.FIXED_COST_CUTS = saved
 
 
 def _mitsuba_setting(root: Path, overrides: dict, spps, frame, code=None) -> dict:

@@ -46,6 +46,7 @@ import math
 
 import drjit as dr  # module globals: dr.syntax recompiles the methods below against them
 import mitsuba as mi
+import numpy as np
 
 from fxgen.constants import WATER_IOR
 
@@ -72,6 +73,11 @@ FILM_BASE_CHANNELS = 5
 #: order, and the image's bits change (measured with 8 channels, see :func:`_moment_class`).
 PRIMARY_PAD = "fx.pad"
 _registered: set[str] = set()  # variants they are registered in
+#: The render's fixed cost cut: the tear mask's cells traced only where a tear can be
+#: (:func:`tear_pixel_box`), each loop's body traced once (``TearPathIntegrator.sample``), the
+#: BSDF called once a vertex for its value and its next direction. False: as before those cuts,
+#: for the earlier rows of ``fxgen bench noise`` (the images are the same to the bit).
+FIXED_COST_CUTS = True
 
 
 def _power_of_two(n: int) -> bool:
@@ -161,7 +167,18 @@ def _integrator_class():
         def sample(self, scene, sampler, ray, medium=None, active=True):
             if self.local:
                 self.lights = _light_table(scene)
-            return self._sample(scene, sampler, ray, medium, active)
+            # Traced once, not twice. drjit re-traces a loop's body to drop the state
+            # variables the body leaves unchanged: always with its loop optimisations on,
+            # else those narrower than the loop. Here they are the ray's time (one value for
+            # all lanes) and two of the sampler's arrays (as wide as the loop): with the time
+            # as wide as the loop and the optimisations off for these loops, the body is
+            # traced once (measured: 0.11 s less a render, the same image bits).
+            if not FIXED_COST_CUTS:
+                return self._sample(scene, sampler, ray, medium, active)
+            ray = mi.Ray3f(ray)
+            ray.time = ray.time + dr.zeros(mi.Float, dr.width(ray.o))
+            with dr.scoped_set_flag(dr.JitFlag.OptimizeLoops, False):
+                return self._sample(scene, sampler, ray, medium, active)
 
         @dr.syntax
         def _sample(self, scene, sampler, ray, medium=None, active=True):
@@ -223,12 +240,21 @@ def _integrator_class():
                     ds_em, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False, em)
                 em &= ds_em.pdf != 0.0
                 T, _ = self.shadow(scene, si, ds_em, em)
-                f_em, pdf_em = bsdf.eval_pdf(ctx, si, si.to_local(ds_em.d), em)
+                # The BSDF at the light sample and its next direction in one call: one
+                # dispatch over the scene's BSDFs to trace (the same random numbers, in the
+                # same order, as the two calls)
+                u1 = sampler.next_1d()
+                u2 = sampler.next_2d()
+                if dr.hint(FIXED_COST_CUTS, mode="scalar"):
+                    f_em, pdf_em, bs, bsdf_weight = bsdf.eval_pdf_sample(
+                        ctx, si, si.to_local(ds_em.d), u1, u2, active_next)
+                else:
+                    f_em, pdf_em = bsdf.eval_pdf(ctx, si, si.to_local(ds_em.d), em)
+                    bs, bsdf_weight = bsdf.sample(ctx, si, u1, u2, active_next)
                 w_em = dr.select(ds_em.delta, 1.0, _mis(ds_em.pdf, pdf_em))
                 L = dr.select(em, L + beta * w_em * T * f_em * em_weight, L)
 
                 # Continue the path.
-                bs, bsdf_weight = bsdf.sample(ctx, si, sampler.next_1d(), sampler.next_2d(), active_next)
                 delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
                 transmit = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Transmission)
                 through = dr.select(delta, through | (transmit & rough_seen), False)
@@ -477,14 +503,59 @@ def _finite_samples(L, aovs):
 _PRIMARY_CLASSES: dict[str, type] = {}
 
 
+def tear_pixel_box(sensor, shapes, width: int, height: int) -> tuple[int, int, int, int]:
+    """The pixels (x0, y0, x1, y1, inclusive) outside which no ray of a ``perspective``
+    ``sensor`` can meet any of ``shapes``: the bounding box of the film points of the corners
+    of the shapes' bounding boxes, one pixel wider on each side (rounding), within the film.
+
+    Why it holds. A pinhole camera's rays all pass through its centre, so the film points
+    whose rays meet a convex body in front of the camera are the body's perspective image: the
+    convex hull of its corners' images, for a box. The whole film where the camera is not a
+    pinhole (another sensor type), where a corner is not in front of the camera, and where
+    a film point is not finite; an empty box (x0 > x1) without shapes."""
+    whole = (0, 0, width - 1, height - 1)
+    if not shapes:
+        return (0, 0, -1, -1)
+    if sensor.class_name() != "PerspectiveCamera":
+        return whole
+    corners = []
+    for shape in shapes:
+        b = shape.bbox()
+        lo, hi = np.array(b.min, np.float64), np.array(b.max, np.float64)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            return whole
+        corners += [[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)]
+    c = np.array(corners, np.float64)
+    m = np.array(sensor.world_transform().matrix, np.float64).reshape(4, 4)
+    forward = m[:3, 2] / np.linalg.norm(m[:3, 2])
+    if np.any((c - m[:3, 3]) @ forward <= 1e-6 * (1.0 + np.abs(c).max())):
+        return whole
+    it = dr.zeros(mi.Interaction3f, len(c))
+    it.p = mi.Point3f(*(c[:, a].astype(np.float32) for a in range(3)))
+    ds, _ = sensor.sample_direction(it, mi.Point2f(0.5, 0.5))
+    uv = np.array(ds.uv, np.float64).reshape(2, -1)
+    if not np.all(np.isfinite(uv)):
+        return whole
+    x0, y0 = (int(np.floor(uv[a].min())) - 1 for a in range(2))
+    x1, y1 = (int(np.floor(uv[a].max())) + 1 for a in range(2))
+    return (max(x0, 0), max(y0, 0), min(x1, width - 1), min(y1, height - 1))
+
+
 @dr.syntax
-def _tear_cells(scene, sensor, xs, ys, px, py, j, spp: int, n: int, tears):
+def _tear_cells(scene, sensor, xs, ys, px, py, j, spp: int, n: int, tears, box):
     """How many of each lane's tear-mask cells (``j``, ``j + spp``, ... of its pixel's n x n)
-    see a tear first (see :func:`_primary_class`)."""
+    see a tear first (see :func:`_primary_class`); lanes of pixels outside ``box`` (opaque
+    x0, y0, x1, y1: :func:`tear_pixel_box`) trace none."""
     cells = mi.Float(0.0)
     k = mi.UInt32(0)
     rounds = math.ceil(n * n / spp)
-    while dr.hint(k < rounds, label="primaryaov cells"):
+    x0, y0, x1, y1 = box
+    px, py = mi.Int32(px), mi.Int32(py)
+    inside = (px >= x0) & (px <= x1) & (py >= y0) & (py <= y1)
+    # the values only read are kept out of the loop state: drjit would trace the body a
+    # second time to drop them from it
+    while dr.hint(inside & (k < rounds), label="primaryaov cells",
+                  exclude=[inside, j, px, py, tears, xs, ys]):
         c = j + k * spp
         on = c < n * n
         cy = c // n
@@ -510,7 +581,7 @@ def _centre_hit(scene, sensor, xc, yc, px, py, first):
     p = mi.Point3f(0.0)
     nrm = mi.Normal3f(0.0)
     k = mi.UInt32(0)
-    while dr.hint(k < 1, label="primaryaov centre"):
+    while dr.hint(k < 1, label="primaryaov centre", exclude=[first, px, py, xc, yc]):
         pos = mi.Point2f(dr.gather(mi.Float, xc, px, first), dr.gather(mi.Float, yc, py, first))
         ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5), first)
         si = scene.ray_intersect(ray, first)
@@ -564,6 +635,7 @@ def _primary_class():
             self.straddle = None  # and those pixels' samples, after it
             self._ready = None
             self._cells = None
+            self.box = None  # the pixels whose rays can meet a tear (:func:`tear_pixel_box`)
 
         def aov_names(self):
             names = [f"nested.{n}" for n in self.nested.aov_names()] + list(PRIMARY_AOVS)
@@ -585,15 +657,21 @@ def _primary_class():
                 n = self.subpixels
                 arrays = (*cell_positions(width, height, n), *cell_positions(width, height, 1))
                 self._cells = ((width, height), tuple(mi.Float(a) for a in arrays))
+            shapes = [s for s in scene.shapes() if s.id().startswith(self.tear_prefix)]
             tears = [dr.opaque(mi.UInt32, int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]))
-                     for s in scene.shapes() if s.id().startswith(self.tear_prefix)]
+                     for s in shapes]
+            # Only the pixels whose rays can meet a tear trace its cells (the rest would count
+            # 0): the mask's bits unchanged, the render a fixed 16 rays a pixel cheaper
+            self.box = (tear_pixel_box(scene.sensors()[0], shapes, width, height)
+                        if FIXED_COST_CUTS else (0, 0, width - 1, height - 1))
+            box = tuple(dr.opaque(mi.Int32, v) for v in self.box)
             self.layout = _film.straddling(width, height, int(spp))
             buf = None
             if self.layout.slots:  # one buffer a channel: a second scatter into a buffer
                 # would evaluate the first (and with it the whole path) in a kernel of its own
                 buf = [dr.zeros(mi.Float, self.layout.slots * int(spp)) for _ in range(4)]
                 dr.make_opaque(*buf)
-            self._ready = (width, height, int(spp), tears, buf)
+            self._ready = (width, height, int(spp), tears, box, buf)
             self.straddle = None
             dr.eval()
 
@@ -605,7 +683,7 @@ def _primary_class():
             L, aovs, finite = _finite_samples(L, aovs)
             if self._ready is None:
                 raise RuntimeError("primaryaov: call prepare(scene, spp) before each render")
-            width, height, spp, tears, buf = self._ready
+            width, height, spp, tears, box, buf = self._ready
             self._ready = None
             lanes = dr.width(ray.o.x)
             if spp * width * height != lanes:
@@ -621,7 +699,7 @@ def _primary_class():
             sensor = scene.sensors()[0]
             # Symbolic loops, so that the rays are traced inside the render's one kernel (an
             # eager ray_intersect here evaluates its inputs, and with them the whole path).
-            cells = (_tear_cells(scene, sensor, xs, ys, px, py, j, spp, n, tears) if tears
+            cells = (_tear_cells(scene, sensor, xs, ys, px, py, j, spp, n, tears, box) if tears
                      else mi.Float(0.0))
             hit, p, nrm = _centre_hit(scene, sensor, xc, yc, px, py, j == 0)
             zero = mi.Float(0.0)

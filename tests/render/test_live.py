@@ -84,6 +84,7 @@ def test02_mask_depth_and_normals_from_the_render_equal_the_second_pass(tmp_path
     from fxgen.frames import FrameSource
     from fxgen.spec.scene import MASK_SUBPIXELS
     from render.film import straddling
+    from render.integrator import tear_pixel_box
     from render.masks import primary_aovs, tear_shapes_of
     from render.pair import Renderer, render_estimate
     from render.scene import load_scene
@@ -99,6 +100,12 @@ def test02_mask_depth_and_normals_from_the_render_equal_the_second_pass(tmp_path
         old = primary_aovs(scene, tear_shapes_of(scene) if with_tear else [],
                            subpixels=MASK_SUBPIXELS if with_tear else 1)
         if with_tear:
+            # the cells are traced only in the tears' pixel box: it holds every masked pixel,
+            # and is smaller than the film (the test sees the culling at work)
+            x0, y0, x1, y1 = tear_pixel_box(scene.sensors()[0], tear_shapes_of(scene), 48, 48)
+            ys, xs = np.nonzero(old.tear_mask)
+            assert x0 <= xs.min() and xs.max() <= x1 and y0 <= ys.min() and ys.max() <= y1
+            assert (x1 - x0 + 1) * (y1 - y0 + 1) < 0.9 * 48 * 48
             assert np.array_equal(img.tear_mask, old.tear_mask)
             assert img.tear_mask.max() == 1.0 and 0 < img.tear_mask.mean() < 0.5
             assert len(np.unique(img.tear_mask)) > 3  # partly covered pixels at the rims

@@ -74,3 +74,54 @@ def test04_scalar_variants_fall_back_to_path(monkeypatch):
     monkeypatch.setattr(ti.mi, "variant", lambda: "scalar_rgb")
     assert ti.resolve_integrator("tearpath") == "path"
     assert ti.resolve_integrator("volpath") == "volpath"
+
+
+def test05_each_render_traces_every_loop_body_once(face, tmp_path, variant, capfd):
+    """drjit traces a loop's body a second time when the state holds variables the body never
+    changes (to drop them): the integrator keeps its loops free of them, so no loop of a
+    stimulus render (the path, its shadow rays, the mask cells, the centre ray) is re-recorded;
+    drjit says so in its debug log."""
+    import drjit as dr
+
+    from fxgen.frames import FrameSource
+    from render.live import LiveScene
+    from render.pair import Renderer
+
+    drop = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "drop.ply")
+    stim = stimulus(face, tears=({"kind": "mesh", "name": "drop", "path": drop},), camera=CLOSE_CAMERA,
+                    render={"resolution": [16, 16], "spp": 4, "integrator": "tearpath"})
+    live = LiveScene(Renderer(stim), FrameSource.for_stimulus(stim, face).at(0.0), True)
+    live.render()
+    capfd.readouterr()
+    level = dr.log_level()
+    dr.set_log_level(dr.LogLevel.Debug)
+    try:
+        live.render()
+    finally:
+        dr.set_log_level(level)
+    log = capfd.readouterr().out  # drjit writes its log to stdout
+    loops = [line for line in log.splitlines() if "jit_var_loop" in line or "ad_loop" in line]
+    assert any('"tearpath"' in line for line in loops), log[-2000:]  # the log was seen
+    assert not [line for line in loops if "re-recording" in line], loops
+
+
+def test06_the_fixed_cost_cuts_leave_every_bit(face, tmp_path, variant, monkeypatch):
+    """With and without the cuts of :data:`render.integrator.FIXED_COST_CUTS` (mask cells only
+    in the tear's pixel box, loops traced once, one BSDF call a vertex) the image, its tear
+    mask, depth and normals are the same to the bit."""
+    import render.integrator as ti
+    from fxgen.frames import FrameSource
+    from render.pair import Renderer
+
+    drop = write_mesh(drop_in_front(face, 10.0, 5.0), tmp_path / "drop.ply")
+    stim = stimulus(face, tears=({"kind": "mesh", "name": "drop", "path": drop},), camera=CLOSE_CAMERA,
+                    render={"resolution": [40, 40], "spp": 16, "integrator": "tearpath"})
+    fr = FrameSource.for_stimulus(stim, face).at(0.0)
+    out = {}
+    for cuts in (True, False):
+        monkeypatch.setattr(ti, "FIXED_COST_CUTS", cuts)
+        out[cuts] = Renderer(stim).render(fr, with_tear=True)
+    a, b = out[True], out[False]
+    assert 0 < a.tear_mask.mean() < 0.3
+    for name in ("pixels", "tear_mask", "depth", "normal"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
