@@ -260,3 +260,43 @@ def test07_face_derived_values_kept_on_disk_come_back_bit_for_bit(tmp_path, monk
         p.write_bytes(b"garbage")
     cache.stored(face, "thing", [1], build)
     assert len(calls) == 4
+
+
+def test08_the_tear_pixel_box_holds_every_pixel_a_tear_is_seen_in(variant):
+    """A sphere 40 mm before a 64 x 48 camera, seen off-centre: every pixel one of whose 8 x 8
+    cell rays meets it lies in :func:`render.integrator.tear_pixel_box`, which is within four
+    pixels of those (the sphere's bounding box reaches a little beyond its image); behind the
+    camera, or seen through a thin lens, the box is the whole film; without shapes, empty."""
+    import mitsuba as mi
+
+    from render.integrator import tear_pixel_box
+
+    def scene(centre, sensor="perspective"):
+        cam = {"type": sensor, "fov": 30.0, "to_world": mi.ScalarTransform4f().look_at(
+            origin=[0, 0, 0], target=[0, 0, 1], up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": 64, "height": 48}}
+        if sensor == "thinlens":
+            cam.update(aperture_radius=0.5, focus_distance=40.0)
+        return mi.load_dict({"type": "scene", "sensor": cam,
+                             "ball": {"type": "sphere", "center": centre, "radius": 2.5}})
+
+    s = scene([4.0, -2.0, 40.0])
+    sensor, shapes = s.sensors()[0], list(s.shapes())
+    x0, y0, x1, y1 = tear_pixel_box(sensor, shapes, 64, 48)
+    n = 8
+    py, px, cy, cx = np.meshgrid(np.arange(48), np.arange(64), np.arange(n), np.arange(n),
+                                 indexing="ij")
+    pos = mi.Point2f(((px + (cx + 0.5) / n) / 64).ravel().astype(np.float32),
+                     ((py + (cy + 0.5) / n) / 48).ravel().astype(np.float32))
+    ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
+    hit = np.array(s.ray_intersect(ray).is_valid()).reshape(48, 64, n * n).any(axis=2)
+    ys, xs = np.nonzero(hit)
+    assert 10 < len(ys) < 0.2 * 64 * 48
+    assert x0 <= xs.min() and xs.max() <= x1 and y0 <= ys.min() and ys.max() <= y1
+    assert max(xs.min() - x0, x1 - xs.max(), ys.min() - y0, y1 - ys.max()) <= 4
+    behind = scene([0.0, 0.0, -40.0])
+    assert tear_pixel_box(behind.sensors()[0], list(behind.shapes()), 64, 48) == (0, 0, 63, 47)
+    lens = scene([4.0, -2.0, 40.0], "thinlens")
+    assert tear_pixel_box(lens.sensors()[0], list(lens.shapes()), 64, 48) == (0, 0, 63, 47)
+    x0, y0, x1, y1 = tear_pixel_box(sensor, [], 64, 48)
+    assert x0 > x1 and y0 > y1
