@@ -48,6 +48,10 @@ SEEDS = (11, 23)
 BEFORE_CODE = {"split_skin": False, "skin_diffuse_sampling_rate": 1.0, "fixed_cost_cuts": False}
 #: The code paths of the last default before the fixed cost cuts.
 BEFORE_CUTS = {"fixed_cost_cuts": False}
+#: The stimulus preset's light selection and sampler, with Russian roulette from depth 3 (the
+#: earlier default) and from depth 2 (now).
+_RR3 = {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}
+_RR2 = {**_RR3, "rr_depth": 2}
 #: (label, render overrides, spp measured, code paths). The first is "before" (this bench's
 #: baseline); the one marked default is the stimulus preset's setting and today's code.
 SETTINGS = (
@@ -61,22 +65,14 @@ SETTINGS = (
                                           "sampler": "multijitter"}, (16, 64), BEFORE_CODE),
     ("local lights, multijitter", {"emitter_sampling": "local", "sampler": "multijitter"},
      (16, 64), BEFORE_CODE),
-    ("contribution lights, multijitter, roulette from depth 3",
-     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}, (16, 64),
-     BEFORE_CODE),
-    ("+ the skin split where its blend weights are constant",
-     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}, (16, 64),
-     {"split_skin": True, "skin_diffuse_sampling_rate": 1.0, "fixed_cost_cuts": False}),
-    ("+ the skin's diffuse lobe sampled 9 times as often as its specular one",
-     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}, (16, 64),
+    ("contribution lights, multijitter, roulette from depth 3", _RR3, (16, 64), BEFORE_CODE),
+    ("+ the skin split where its blend weights are constant", _RR3, (16, 64),
+     {**BEFORE_CODE, "split_skin": True}),
+    ("+ the skin's diffuse lobe sampled 9 times as often as its specular one", _RR3, (16, 64),
      BEFORE_CUTS),
-    ("+ roulette from depth 2",
-     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 2},
-     (16, 64), BEFORE_CUTS),
+    ("+ roulette from depth 2", _RR2, (16, 64), BEFORE_CUTS),
     (("+ the fixed cost a render cut (mask cells near tears only, each loop traced once, one "
-      "BSDF call a vertex) (default)"),
-     {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 2},
-     (16, 64, 256), {}),
+      "BSDF call a vertex) (default)"), _RR2, (16, 64, 256), {}),
 )
 #: (label, Cycles settings, spp measured): the first, unbiased, is what fxgen is compared with;
 #: the second is Blender's own defaults, which clamp indirect light and blur glossy paths

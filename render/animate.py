@@ -26,7 +26,7 @@ import numpy as np
 
 from fxgen.errors import InputError
 from render.pair import Renderer, render_image
-from render.scene import load_scene, skin_parts, tear_key
+from render.scene import load_scene, tear_key
 
 __all__ = ["MODES", "AnimationScene"]
 
@@ -56,9 +56,7 @@ class AnimationScene:
     def _load(self, frame) -> None:
         s0 = _time.perf_counter()
         # No moments: an animation writes display frames only, no variance image.
-        specs = self.renderer.shape_specs(frame, with_tear=True)
-        self.skin = skin_parts(specs[0])  # specs[0] is the skin
-        scene_dict = self.renderer.scene_dict(frame, with_tear=True, moments=False, specs=specs)
+        scene_dict, self.skin = self.renderer.scene_and_skin(frame, with_tear=True, moments=False)
         s1 = _time.perf_counter()
         self.scene = load_scene(scene_dict)
         self.params = None

@@ -45,7 +45,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fxgen.errors import InputError
-from render.scene import skin_parts
 
 __all__ = ["MODES", "LiveScene", "SceneKeeper", "Stages", "layout_key"]
 
@@ -129,10 +128,8 @@ class LiveScene:
         self.key = layout_key(renderer, frame, with_tear)
         self.face = frame.face.rest_face  # kept alive: compared by identity
         self.with_tear = bool(with_tear)
-        specs = renderer.shape_specs(frame, with_tear=with_tear)
-        self.skin = skin_parts(specs[0])  # specs[0] is the skin
-        self.scene = load_scene(renderer.scene_dict(frame, with_tear=with_tear, aovs=True,
-                                                    specs=specs))
+        scene, self.skin = renderer.scene_and_skin(frame, with_tear=with_tear, aovs=True)
+        self.scene = load_scene(scene)
         self.params = None
         self.load_s = _time.perf_counter() - start
         self.upload_s = self.update_s = 0.0

@@ -41,7 +41,7 @@ import numpy as np
 from fxgen.errors import InputError
 from fxgen.spec.scene import MASK_SUBPIXELS
 from render.masks import difference_mask
-from render.scene import build_shapes, render_specs, scene_dict, shape_specs
+from render.scene import build_shapes, render_specs, scene_dict, shape_specs, skin_parts
 from render.variants import use_variant
 
 __all__ = ["Image", "Pair", "Renderer", "per_sample_variance", "render_estimate",
@@ -269,22 +269,28 @@ class Renderer:
         return hair_specs(frame.face)
 
     def scene_dict(self, frame, *, with_tear: bool = True, moments: bool | None = None,
-                   aovs: bool = False, specs=None) -> dict:
+                   aovs: bool = False) -> dict:
         """The Mitsuba scene dict of one image (meshes built through the mesh adapter, the skin
-        split by :func:`render.scene.render_specs`, hair curves through :mod:`render.hair`);
-        ``specs``: the image's :meth:`shape_specs` where the caller has them. ``moments``
-        (default: ``render.variance``) wraps the integrator for the variance image, ``aovs``
-        (in JIT variants) in ``primaryaov`` for the mask, depth and normals from the render
-        (see the module text)."""
+        split by :func:`render.scene.render_specs`, hair curves through :mod:`render.hair`).
+        ``moments`` (default: ``render.variance``) wraps the integrator for the variance image,
+        ``aovs`` (in JIT variants) in ``primaryaov`` for the mask, depth and normals from the
+        render (see the module text)."""
+        return self.scene_and_skin(frame, with_tear=with_tear, moments=moments, aovs=aovs)[0]
+
+    def scene_and_skin(self, frame, *, with_tear: bool = True, moments: bool | None = None,
+                       aovs: bool = False):
+        """(:meth:`scene_dict`, the skin's parts in it as a :class:`render.split.SplitMesh`),
+        for a scene whose skin is written in place later (:mod:`render.live`,
+        :mod:`render.animate`)."""
         from render.hair import build_hair_shapes
 
-        if specs is None:
-            specs = self.shape_specs(frame, with_tear=with_tear)
-        shapes = build_shapes(render_specs(specs))
+        specs = self.shape_specs(frame, with_tear=with_tear)
+        skin = skin_parts(next(s for s in specs if s.key == "skin"))
+        shapes = build_shapes(render_specs(specs, skin))
         shapes.update(build_hair_shapes(self.hair_specs(frame)))
         moments = self.settings.variance if moments is None else bool(moments)
         return scene_dict(self.stim.camera, self.stim.lights, self.settings, shapes,
-                          moments=moments, aovs=aovs and not self.scalar)
+                          moments=moments, aovs=aovs and not self.scalar), skin
 
     @property
     def scalar(self) -> bool:

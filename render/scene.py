@@ -318,13 +318,12 @@ TEAR_WEIGHTS = (materials.WETNESS_ATTRIBUTE, materials.SUBMERGED_ATTRIBUTE)
 SPLIT_SKIN = True
 
 
-def render_specs(specs) -> list[ShapeSpec]:
+def render_specs(specs, skin=None) -> list[ShapeSpec]:
     """``specs`` as a renderer loads them: the skin split into parts by where its blend weights
-    are constant (:mod:`render.split`), every other mesh as it is. Exports keep the whole skin."""
-    from render.split import split_spec
-
-    return [p for s in specs for p in (split_spec(s, whole=TEAR_WEIGHTS)
-                                       if s.key == "skin" and SPLIT_SKIN else [s])]
+    are constant (:mod:`render.split`; ``skin``: its :func:`skin_parts` where the caller has
+    them), every other mesh as it is. Exports keep the whole skin."""
+    return [p for s in specs
+            for p in ((skin or skin_parts(s)).specs() if s.key == "skin" else [s])]
 
 
 def skin_parts(spec):

@@ -165,12 +165,7 @@ def split_spec(spec, *, whole: tuple[str, ...] = ()) -> list:
     """``spec`` (a :class:`render.scene.ShapeSpec`) as one spec per part (:func:`parts`), each
     with all the vertices, its own faces and BSDF, keyed :func:`part_key`; ``[spec]`` when its
     BSDF blends by no attribute it has."""
-    ps = parts(spec.bsdf, spec.faces, spec.attributes, whole=whole)
-    if len(ps) == 1 and not ps[0].name:
-        return [spec]
-    faces = np.asarray(spec.faces)
-    return [replace(spec, key=part_key(spec.key, p.name), name=part_key(spec.name, p.name),
-                    faces=_part_faces(faces, p.index), bsdf=p.bsdf) for p in ps]
+    return SplitMesh(spec, whole=whole).specs()
 
 
 def _part_faces(faces: np.ndarray, index: np.ndarray) -> np.ndarray:
@@ -185,11 +180,21 @@ class SplitMesh:
     to :meth:`faces` override them), and the names of the parts it was loaded with."""
 
     def __init__(self, spec, *, whole: tuple[str, ...] = (), split: bool = True):
-        self.key, self.bsdf, self.whole = spec.key, spec.bsdf, tuple(whole)
+        self.spec, self.key, self.bsdf, self.whole = spec, spec.key, spec.bsdf, tuple(whole)
         self.split = bool(split)  # False: the mesh was loaded whole, as one part
         self.all_faces = np.asarray(spec.faces)
         self.attributes = dict(spec.attributes or {})
-        self.names = [p.name for p in self._parts(self.attributes)]
+        self.loaded = self._parts(self.attributes)  # the parts the scene is loaded with
+        self.names = [p.name for p in self.loaded]
+
+    def specs(self) -> list:
+        """The loaded parts as specs (see :func:`split_spec`): ``[spec]`` when unsplit."""
+        if len(self.loaded) == 1 and not self.loaded[0].name:
+            return [self.spec]
+        return [replace(self.spec, key=part_key(self.key, p.name),
+                        name=part_key(self.spec.name, p.name),
+                        faces=_part_faces(self.all_faces, p.index), bsdf=p.bsdf)
+                for p in self.loaded]
 
     def _parts(self, attributes) -> list[Part]:
         if not self.split:
