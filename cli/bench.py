@@ -69,6 +69,9 @@ def add_arguments(p) -> None:
     p.add_argument("--cycles-python", default=None, metavar="PYTHON",
                    help="noise: a Python that imports Blender's bpy 4.5, for the Cycles rows "
                         "(default: $FXGEN_CYCLES_PYTHON; none: those rows are skipped)")
+    p.add_argument("--default-only", action="store_true",
+                   help="noise: only the stimulus preset's setting and Cycles, not the earlier "
+                        "code paths (about 12 minutes instead of 30 with Cycles)")
 
 
 def run(args) -> int:
@@ -90,7 +93,8 @@ def run(args) -> int:
     elif args.which == "noise":  # cli/bench_noise.py: noise per second by light sampling, sampler
         from cli.bench_noise import noise_bench
 
-        noise_bench(args.out, quick=args.quick, cycles_python=args.cycles_python)
+        noise_bench(args.out, quick=args.quick, cycles_python=args.cycles_python,
+                    default_only=args.default_only)
     elif args.which == "memory":
         rss = memory_bench(args.out, args.frames)
         print(f"RSS {rss[min(5, len(rss) - 1)]:.0f} MiB at frame 5, {rss[-1]:.0f} MiB at frame "

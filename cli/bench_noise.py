@@ -43,11 +43,14 @@ RESOLUTION = (384, 384)
 SEEDS = (11, 23)
 #: The code paths a setting may take back to what fxgen did before: ``split_skin``
 #: (:data:`render.scene.SPLIT_SKIN`: the skin split where its blend weights are constant),
-#: ``skin_diffuse_sampling_rate`` (:data:`render.materials.SKIN_DIFFUSE_SAMPLING_RATE`) and
-#: ``fixed_cost_cuts`` (:data:`render.integrator.FIXED_COST_CUTS`).
-BEFORE_CODE = {"split_skin": False, "skin_diffuse_sampling_rate": 1.0, "fixed_cost_cuts": False}
+#: ``skin_diffuse_sampling_rate`` (:data:`render.materials.SKIN_DIFFUSE_SAMPLING_RATE`),
+#: ``fixed_cost_cuts`` (:data:`render.integrator.FIXED_COST_CUTS`), ``shadow_cuts``
+#: (:data:`render.integrator.SHADOW_CUTS`) and ``share_plugins``
+#: (:data:`render.scene.SHARE_PLUGINS`).
+BEFORE_SHADOW = {"shadow_cuts": False, "share_plugins": False}
 #: The code paths of the last default before the fixed cost cuts.
-BEFORE_CUTS = {"fixed_cost_cuts": False}
+BEFORE_CUTS = {"fixed_cost_cuts": False, **BEFORE_SHADOW}
+BEFORE_CODE = {"split_skin": False, "skin_diffuse_sampling_rate": 1.0, **BEFORE_CUTS}
 #: The stimulus preset's light selection and sampler, with Russian roulette from depth 3 (the
 #: earlier default) and from depth 2 (now).
 _RR3 = {"emitter_sampling": "contribution", "sampler": "multijitter", "rr_depth": 3}
@@ -72,8 +75,12 @@ SETTINGS = (
      BEFORE_CUTS),
     ("+ roulette from depth 2", _RR2, (16, 64), BEFORE_CUTS),
     (("+ the fixed cost a render cut (mask cells near tears only, each loop traced once, one "
-      "BSDF call a vertex) (default)"), _RR2, (16, 64, 256), {}),
+      "BSDF call a vertex)"), _RR2, (16, 64), BEFORE_SHADOW),
+    (("+ no shadow ray where the BSDF sends no light to the light sample, the least hit record "
+      "for shadow rays, equal BSDFs loaded once (default)"), _RR2, (16, 64, 256), {}),
 )
+#: The index in :data:`SETTINGS` of the stimulus preset's setting (``--default-only``).
+DEFAULT = len(SETTINGS) - 1
 #: (label, Cycles settings, spp measured): the first, unbiased, is what fxgen is compared with;
 #: the second is Blender's own defaults, which clamp indirect light and blur glossy paths
 #: (less noise, and less light: a bias no noise figure shows).
@@ -167,23 +174,35 @@ def _frame(root: Path):
     return FrameSource.for_stimulus(stim, FaceCache(None).get(stim)).at(TIME)
 
 
-@contextmanager
-def code_paths(split_skin: bool | None = None, skin_diffuse_sampling_rate: float | None = None,
-               fixed_cost_cuts: bool | None = None):
-    """Within the block, renders take the given code paths (see :data:`BEFORE_CODE`)."""
-    from render import integrator, materials, scene
+#: The module constants :func:`code_paths` sets, by its argument names.
+_CODE_PATHS = {"split_skin": ("render.scene", "SPLIT_SKIN", bool),
+               "skin_diffuse_sampling_rate": ("render.materials", "SKIN_DIFFUSE_SAMPLING_RATE",
+                                              float),
+               "fixed_cost_cuts": ("render.integrator", "FIXED_COST_CUTS", bool),
+               "shadow_cuts": ("render.integrator", "SHADOW_CUTS", bool),
+               "share_plugins": ("render.scene", "SHARE_PLUGINS", bool)}
 
-    saved = scene.SPLIT_SKIN, materials.SKIN_DIFFUSE_SAMPLING_RATE, integrator.FIXED_COST_CUTS
+
+@contextmanager
+def code_paths(**paths):
+    """Within the block, renders take the given code paths (the names of
+    :data:`_CODE_PATHS`; see :data:`BEFORE_CODE`)."""
+    import importlib
+
+    unknown = sorted(set(paths) - set(_CODE_PATHS))
+    if unknown:
+        raise TypeError(f"code_paths: no code path {', '.join(unknown)}")
+    saved = {}
     try:
-        if split_skin is not None:
-            scene.SPLIT_SKIN = bool(split_skin)
-        if skin_diffuse_sampling_rate is not None:
-            materials.SKIN_DIFFUSE_SAMPLING_RATE = float(skin_diffuse_sampling_rate)
-        if fixed_cost_cuts is not None:
-            integrator.FIXED_COST_CUTS = bool(fixed_cost_cuts)
+        for name, value in paths.items():
+            module, attr, kind = _CODE_PATHS[name]
+            mod = importlib.import_module(module)
+            saved[name] = (mod, attr, getattr(mod, attr))
+            setattr(mod, attr, kind(value))
         yield
     finally:
-        scene.SPLIT_SKIN, materials.SKIN_DIFFUSE_SAMPLING_RATE, integrator.FIXED_COST_CUTS = saved
+        for mod, attr, value in saved.values():
+            setattr(mod, attr, value)
 
 
 def _mitsuba_setting(root: Path, overrides: dict, spps, frame, code=None) -> dict:
@@ -273,12 +292,17 @@ def _summary(label: str, renderer: str, measured: dict, mask: np.ndarray) -> tup
 
 
 def noise_bench(out_dir: Path, *, root: Path | None = None, quick: bool = False,
-                cycles_python: str | None = None, settings=SETTINGS) -> dict:
+                cycles_python: str | None = None, settings=SETTINGS,
+                default_only: bool = False) -> dict:
+    """Measure, print and save the tables (module text). ``default_only``: only the stimulus
+    preset's setting and Cycles (no earlier rows; no "vs before" column)."""
     from cli.bench import _machine
     from render.cycles_scene import find_python
     from render.pair import Renderer
 
     root = Path(root or Path(__file__).resolve().parents[1])
+    if default_only:
+        settings = (settings[DEFAULT],)
     frame = _frame(root)
     mask = _skin_mask(Renderer(_stimulus(root, {}, 1, SEEDS[0]), pairs=False), frame)
     measured = {}
@@ -306,12 +330,14 @@ def noise_bench(out_dir: Path, *, root: Path | None = None, quick: bool = False,
         r, s = _summary(label, renderer, data, m)
         rows += r
         summary.append(s)
-    base = summary[0]
+    base = summary[0] if "(before)" in summary[0]["setting"] else None
     cyc = next((s for s in summary if s["setting"] == CYCLES_LABEL), None)
     cyc_default = next((s for s in summary if s["setting"] == CYCLES_SETTINGS[1][0]), None)
     for s in summary:
         for t in TARGETS:
-            s[f"speedup_vs_before_{t:g}"] = base[f"seconds_to_{t:g}"] / s[f"seconds_to_{t:g}"]
+            if base is not None:
+                s[f"speedup_vs_before_{t:g}"] = (base[f"seconds_to_{t:g}"]
+                                                 / s[f"seconds_to_{t:g}"])
             if cyc is not None:
                 s[f"speedup_vs_cycles_{t:g}"] = cyc[f"seconds_to_{t:g}"] / s[f"seconds_to_{t:g}"]
                 s[f"speedup_vs_cycles_defaults_{t:g}"] = (cyc_default[f"seconds_to_{t:g}"]
@@ -351,11 +377,16 @@ def report(data: dict) -> str:
     for s in data["summary"]:
         line = (f"| {s['renderer']} | {s['setting']} | {s['start_s']:.2f} | {s['s_per_spp']:.3f} "
                 f"| {s['spp_to_0.05']:.0f} | {s['seconds_to_0.05']:.1f} | {s['spp_to_0.02']:.0f} "
-                f"| {s['seconds_to_0.02']:.1f} | {s['speedup_vs_before_0.05']:.2f} / "
-                f"{s['speedup_vs_before_0.02']:.2f} |")
+                f"| {s['seconds_to_0.02']:.1f} | {_ratio(s, 'before')} |")
         if cyc:
-            line += (f" {s['speedup_vs_cycles_0.05']:.2f} / {s['speedup_vs_cycles_0.02']:.2f} |"
-                     f" {s['speedup_vs_cycles_defaults_0.05']:.2f} / "
-                     f"{s['speedup_vs_cycles_defaults_0.02']:.2f} |")
+            line += f" {_ratio(s, 'cycles')} | {_ratio(s, 'cycles_defaults')} |"
         lines.append(line)
     return "\n".join(lines) + "\n"
+
+
+def _ratio(summary: dict, what: str) -> str:
+    """``"a / b"``: the speed-ups against ``what`` at 0.05 and 0.02, or "n/a" (not measured)."""
+    keys = [f"speedup_vs_{what}_{t:g}" for t in TARGETS]
+    if not all(k in summary for k in keys):
+        return "n/a"
+    return " / ".join(f"{summary[k]:.2f}" for k in keys)

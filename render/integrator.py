@@ -78,6 +78,11 @@ _registered: set[str] = set()  # variants they are registered in
 #: BSDF called once a vertex for its value and its next direction. False: as before those cuts,
 #: for the earlier rows of ``fxgen bench noise`` (the images are the same to the bit).
 FIXED_COST_CUTS = True
+#: Shadow rays cut: none where the BSDF sends no light towards the light sample (a light below
+#: the surface's horizon: the term adds 0 whatever the ray meets), and each records the least
+#: of a hit (position, geometric normal, shape) instead of the whole shading record. False: as
+#: before, for the earlier rows of ``fxgen bench noise`` (the images are the same to the bit).
+SHADOW_CUTS = True
 
 
 def _power_of_two(n: int) -> bool:
@@ -152,9 +157,15 @@ def _integrator_class():
             n = mi.UInt32(0)
             go = mi.Bool(active)
             while dr.hint(go, max_iterations=-1, label="tearpath shadow"):
-                s = scene.ray_intersect(ray, mi.RayFlags.All, False, go)
-                hit = go & s.is_valid()
-                clear = mi.has_flag(s.bsdf(ray).flags(), mi.BSDFFlags.DeltaTransmission)
+                # only the BSDF's flags and the geometric normal are read at a hit
+                if dr.hint(SHADOW_CUTS, mode="scalar"):
+                    s = scene.ray_intersect(ray, mi.RayFlags.Minimal, False, go)
+                    hit = go & s.is_valid()
+                    clear = mi.has_flag(s.bsdf().flags(), mi.BSDFFlags.DeltaTransmission)
+                else:
+                    s = scene.ray_intersect(ray, mi.RayFlags.All, False, go)
+                    hit = go & s.is_valid()
+                    clear = mi.has_flag(s.bsdf(ray).flags(), mi.BSDFFlags.DeltaTransmission)
                 F, _, _, _ = mi.fresnel(dr.abs(dr.dot(s.n, ray.d)), mi.Float(self.ior))
                 T = dr.select(hit & ~clear, 0.0, dr.select(hit, T * (1.0 - F), T))
                 crossed |= hit & clear
@@ -239,7 +250,6 @@ def _integrator_class():
                 else:
                     ds_em, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False, em)
                 em &= ds_em.pdf != 0.0
-                T, _ = self.shadow(scene, si, ds_em, em)
                 # The BSDF at the light sample and its next direction in one call: one
                 # dispatch over the scene's BSDFs to trace (the same random numbers, in the
                 # same order, as the two calls)
@@ -248,9 +258,16 @@ def _integrator_class():
                 if dr.hint(FIXED_COST_CUTS, mode="scalar"):
                     f_em, pdf_em, bs, bsdf_weight = bsdf.eval_pdf_sample(
                         ctx, si, si.to_local(ds_em.d), u1, u2, active_next)
+                    shadow_em = em
+                    if dr.hint(SHADOW_CUTS, mode="scalar"):
+                        # none where the BSDF sends no light towards the sample (a light below
+                        # the surface's horizon): that term adds 0 whatever the ray meets
+                        shadow_em = em & dr.any(f_em != 0.0)
                 else:
                     f_em, pdf_em = bsdf.eval_pdf(ctx, si, si.to_local(ds_em.d), em)
                     bs, bsdf_weight = bsdf.sample(ctx, si, u1, u2, active_next)
+                    shadow_em = em
+                T, _ = self.shadow(scene, si, ds_em, shadow_em)
                 w_em = dr.select(ds_em.delta, 1.0, _mis(ds_em.pdf, pdf_em))
                 L = dr.select(em, L + beta * w_em * T * f_em * em_weight, L)
 

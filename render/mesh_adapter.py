@@ -5,11 +5,13 @@ The ``mi.Mesh`` constructor changes after Mitsuba 3.9.1; keep every mesh built h
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 
 def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attributes=None,
-               interior: dict | None = None, uv=None):
+               interior: dict | None = None, uv=None, plugins: PluginCache | None = None):
     """A ``mi.Mesh`` with ``bsdf`` attached.
 
     Parameters
@@ -33,13 +35,16 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attribut
         Vertex texture coordinates, for ``bitmap`` textures. A ``bitmap`` in ``bsdf`` may
         carry its pixels as a numpy array (``"data"``: (h, w, c) float, linear); they are
         handed to Mitsuba here.
+    plugins : PluginCache, optional
+        Where the BSDF is loaded: the meshes of one scene share every BSDF and bitmap that
+        two of them spell the same (see :class:`PluginCache`).
     """
     import mitsuba as mi
 
     vertices = np.ascontiguousarray(vertices, dtype=np.float32)
     faces = np.ascontiguousarray(faces, dtype=np.uint32)
     props = mi.Properties()
-    props["bsdf"] = mi.load_dict(mitsuba_dict(bsdf))
+    props["bsdf"] = (plugins or PluginCache()).load(bsdf)
     if interior is not None:
         props["interior"] = mi.load_dict(interior)
     if uv is not None:
@@ -65,6 +70,71 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attribut
         mesh.add_attribute(key, channels, np.ascontiguousarray(values).ravel().tolist())
     set_geometry(mesh, vertices, faces, normals, uv)
     return mesh
+
+
+def _spelling(value, arrays: dict):
+    """A hashable value equal for plugin dicts that spell the same plugin (arrays by content;
+    ``arrays``: id to (key, array), so each array is read once and outlives its id)."""
+    if isinstance(value, dict):
+        return ("dict",) + tuple(sorted((k, _spelling(v, arrays)) for k, v in value.items()))
+    if isinstance(value, np.ndarray):
+        if id(value) not in arrays:
+            digest = hashlib.blake2b(np.ascontiguousarray(value).tobytes(), digest_size=16)
+            arrays[id(value)] = (("array", value.shape, value.dtype.str, digest.hexdigest()),
+                                 value)
+        return arrays[id(value)][0]
+    if isinstance(value, (list, tuple)):
+        return ("list",) + tuple(_spelling(v, arrays) for v in value)
+    if value is None or isinstance(value, (str, bool, int, float)):
+        return (type(value).__name__, value)
+    return ("object", id(value))  # kept alive by the spec that holds it
+
+
+#: Nested plugins a :class:`PluginCache` loads once and shares: BSDFs (keys ``bsdf``,
+#: ``bsdf_0``, ...) and bitmaps. Other nested dicts (``rgb`` values, ``mesh_attribute``) stay
+#: dicts: ``mi.load_dict`` reads an ``rgb`` by where it is used.
+_SHARED_TYPES = ("bitmap",)
+
+
+class PluginCache:
+    """Loads plugin dicts, once each way they are spelt: equal nested BSDFs and bitmaps become
+    one Mitsuba object.
+
+    Why. In a JIT variant every BSDF a scene holds, nested ones included, is traced at every
+    BSDF call of the render's kernel (drjit's symbolic calls visit every registered instance),
+    so the render's fixed cost grows with their number. The skin's parts (:mod:`render.split`)
+    repeat the same leaves: the dry skin's principled BSDF is in six of the seven parts' trees;
+    the two eyes' shells are the same. One object for each changes no value: a shared BSDF
+    computes what each copy did.
+    """
+
+    def __init__(self, share: bool = True):
+        self.share = bool(share)  # False: every load makes new objects
+        self._objects: dict = {}
+        self._arrays: dict = {}
+
+    @property
+    def loaded(self) -> int:
+        """How many objects this cache made (shared ones once)."""
+        return len(self._objects)
+
+    def load(self, d: dict):
+        """The Mitsuba object of the plugin dict ``d`` (a BSDF), shared with every equal one
+        this cache loaded."""
+        import mitsuba as mi
+
+        if not self.share:
+            return mi.load_dict(mitsuba_dict(d))
+        key = _spelling(d, self._arrays)
+        if key not in self._objects:
+            self._objects[key] = mi.load_dict({
+                k: (self.load(v) if _shared(k, v) else mitsuba_dict(v)) for k, v in d.items()})
+        return self._objects[key]
+
+
+def _shared(key: str, value) -> bool:
+    return isinstance(value, dict) and "type" in value and (
+        key.startswith("bsdf") or value["type"] in _SHARED_TYPES)
 
 
 def mitsuba_dict(d):

@@ -318,6 +318,12 @@ TEAR_WEIGHTS = (materials.WETNESS_ATTRIBUTE, materials.SUBMERGED_ATTRIBUTE)
 SPLIT_SKIN = True
 
 
+#: One Mitsuba object for equal BSDFs and bitmaps across a scene's meshes
+#: (:class:`render.mesh_adapter.PluginCache`). False: each mesh loads its own, as before, for
+#: the earlier rows of ``fxgen bench noise`` (the images are the same to the bit).
+SHARE_PLUGINS = True
+
+
 def render_specs(specs, skin=None) -> list[ShapeSpec]:
     """``specs`` as a renderer loads them: the skin split into parts by where its blend weights
     are constant (:mod:`render.split`; ``skin``: its :func:`skin_parts` where the caller has
@@ -336,11 +342,14 @@ def skin_parts(spec):
 
 def build_shapes(specs) -> dict:
     """Mitsuba meshes for :class:`ShapeSpec` values, by key (through the one mesh adapter)."""
-    from render.mesh_adapter import to_mitsuba
+    from render.mesh_adapter import PluginCache, to_mitsuba
 
+    # equal BSDFs and bitmaps loaded once (the skin's parts, the eyes)
+    plugins = PluginCache(share=SHARE_PLUGINS)
     return {
         s.key: to_mitsuba(s.name, s.vertices, s.faces, s.bsdf, normals=s.normals,
-                          attributes=s.attributes, interior=s.interior, uv=s.uv)
+                          attributes=s.attributes, interior=s.interior, uv=s.uv,
+                          plugins=plugins)
         for s in specs
     }
 
