@@ -71,7 +71,7 @@ def add_arguments(p) -> None:
                         "(default: $FXGEN_CYCLES_PYTHON; none: those rows are skipped)")
     p.add_argument("--default-only", action="store_true",
                    help="noise: only the stimulus preset's setting and Cycles, not the earlier "
-                        "code paths (about 12 minutes instead of 30 with Cycles)")
+                        "code paths (about 12 minutes instead of 22 with Cycles)")
 
 
 def run(args) -> int:
