@@ -330,7 +330,7 @@ def noise_bench(out_dir: Path, *, root: Path | None = None, quick: bool = False,
         r, s = _summary(label, renderer, data, m)
         rows += r
         summary.append(s)
-    base = summary[0] if "(before)" in summary[0]["setting"] else None
+    base = None if default_only else summary[0]  # the first setting is "before"
     cyc = next((s for s in summary if s["setting"] == CYCLES_LABEL), None)
     cyc_default = next((s for s in summary if s["setting"] == CYCLES_SETTINGS[1][0]), None)
     for s in summary:

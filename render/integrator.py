@@ -156,16 +156,13 @@ def _integrator_class():
             ray = si.spawn_ray_to(ds.p)
             n = mi.UInt32(0)
             go = mi.Bool(active)
+            # only the BSDF's flags and the geometric normal are read at a hit
+            flags = mi.RayFlags.Minimal if SHADOW_CUTS else mi.RayFlags.All
             while dr.hint(go, max_iterations=-1, label="tearpath shadow"):
-                # only the BSDF's flags and the geometric normal are read at a hit
-                if dr.hint(SHADOW_CUTS, mode="scalar"):
-                    s = scene.ray_intersect(ray, mi.RayFlags.Minimal, False, go)
-                    hit = go & s.is_valid()
-                    clear = mi.has_flag(s.bsdf().flags(), mi.BSDFFlags.DeltaTransmission)
-                else:
-                    s = scene.ray_intersect(ray, mi.RayFlags.All, False, go)
-                    hit = go & s.is_valid()
-                    clear = mi.has_flag(s.bsdf(ray).flags(), mi.BSDFFlags.DeltaTransmission)
+                s = scene.ray_intersect(ray, flags, False, go)
+                hit = go & s.is_valid()
+                bsdf = s.bsdf() if SHADOW_CUTS else s.bsdf(ray)
+                clear = mi.has_flag(bsdf.flags(), mi.BSDFFlags.DeltaTransmission)
                 F, _, _, _ = mi.fresnel(dr.abs(dr.dot(s.n, ray.d)), mi.Float(self.ior))
                 T = dr.select(hit & ~clear, 0.0, dr.select(hit, T * (1.0 - F), T))
                 crossed |= hit & clear
@@ -258,15 +255,12 @@ def _integrator_class():
                 if dr.hint(FIXED_COST_CUTS, mode="scalar"):
                     f_em, pdf_em, bs, bsdf_weight = bsdf.eval_pdf_sample(
                         ctx, si, si.to_local(ds_em.d), u1, u2, active_next)
-                    shadow_em = em
-                    if dr.hint(SHADOW_CUTS, mode="scalar"):
-                        # none where the BSDF sends no light towards the sample (a light below
-                        # the surface's horizon): that term adds 0 whatever the ray meets
-                        shadow_em = em & dr.any(f_em != 0.0)
                 else:
                     f_em, pdf_em = bsdf.eval_pdf(ctx, si, si.to_local(ds_em.d), em)
                     bs, bsdf_weight = bsdf.sample(ctx, si, u1, u2, active_next)
-                    shadow_em = em
+                # No shadow ray where the BSDF sends no light towards the sample (a light below
+                # the surface's horizon): that term adds 0 whatever the ray meets.
+                shadow_em = em & dr.any(f_em != 0.0) if SHADOW_CUTS else em
                 T, _ = self.shadow(scene, si, ds_em, shadow_em)
                 w_em = dr.select(ds_em.delta, 1.0, _mis(ds_em.pdf, pdf_em))
                 L = dr.select(em, L + beta * w_em * T * f_em * em_weight, L)

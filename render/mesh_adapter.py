@@ -5,8 +5,6 @@ The ``mi.Mesh`` constructor changes after Mitsuba 3.9.1; keep every mesh built h
 
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 
 
@@ -72,24 +70,6 @@ def to_mitsuba(name: str, vertices, faces, bsdf: dict, *, normals=None, attribut
     return mesh
 
 
-def _spelling(value, arrays: dict):
-    """A hashable value equal for plugin dicts that spell the same plugin (arrays by content;
-    ``arrays``: id to (key, array), so each array is read once and outlives its id)."""
-    if isinstance(value, dict):
-        return ("dict",) + tuple(sorted((k, _spelling(v, arrays)) for k, v in value.items()))
-    if isinstance(value, np.ndarray):
-        if id(value) not in arrays:
-            digest = hashlib.blake2b(np.ascontiguousarray(value).tobytes(), digest_size=16)
-            arrays[id(value)] = (("array", value.shape, value.dtype.str, digest.hexdigest()),
-                                 value)
-        return arrays[id(value)][0]
-    if isinstance(value, (list, tuple)):
-        return ("list",) + tuple(_spelling(v, arrays) for v in value)
-    if value is None or isinstance(value, (str, bool, int, float)):
-        return (type(value).__name__, value)
-    return ("object", id(value))  # kept alive by the spec that holds it
-
-
 #: Nested plugins a :class:`PluginCache` loads once and shares: BSDFs (keys ``bsdf``,
 #: ``bsdf_0``, ...) and bitmaps. Other nested dicts (``rgb`` values, ``mesh_attribute``) stay
 #: dicts: ``mi.load_dict`` reads an ``rgb`` by where it is used.
@@ -103,15 +83,36 @@ class PluginCache:
     Why. In a JIT variant every BSDF a scene holds, nested ones included, is traced at every
     BSDF call of the render's kernel (drjit's symbolic calls visit every registered instance),
     so the render's fixed cost grows with their number. The skin's parts (:mod:`render.split`)
-    repeat the same leaves: the dry skin's principled BSDF is in six of the seven parts' trees;
-    the two eyes' shells are the same. One object for each changes no value: a shared BSDF
-    computes what each copy did.
+    repeat the same leaves: the dry skin's principled BSDF is in every part's tree, the relief
+    bitmap in most. One object for each changes no value: a shared BSDF computes what each copy
+    did. Arrays (a bitmap's ``data``) are equal by their values.
     """
 
     def __init__(self, share: bool = True):
         self.share = bool(share)  # False: every load makes new objects
         self._objects: dict = {}
-        self._arrays: dict = {}
+        self._arrays: dict = {}  # id of an array seen: (its key, the array, kept alive)
+        self._peers: dict = {}  # (shape, dtype): the distinct arrays seen, by value
+
+    def _spelling(self, value):
+        """A hashable value, equal for plugin dicts that spell the same plugin."""
+        if isinstance(value, dict):
+            return ("dict",) + tuple(sorted((k, self._spelling(v)) for k, v in value.items()))
+        if isinstance(value, np.ndarray):
+            if id(value) not in self._arrays:
+                kind = (value.shape, value.dtype.str)
+                peers = self._peers.setdefault(kind, [])
+                same = next((i for i, a in enumerate(peers) if np.array_equal(a, value)), None)
+                if same is None:
+                    peers.append(value)
+                    same = len(peers) - 1
+                self._arrays[id(value)] = (("array", *kind, same), value)
+            return self._arrays[id(value)][0]
+        if isinstance(value, (list, tuple)):
+            return ("list",) + tuple(self._spelling(v) for v in value)
+        if value is None or isinstance(value, (str, bool, int, float)):
+            return (type(value).__name__, value)
+        return ("object", id(value))  # kept alive by the spec that holds it
 
     @property
     def loaded(self) -> int:
@@ -125,7 +126,7 @@ class PluginCache:
 
         if not self.share:
             return mi.load_dict(mitsuba_dict(d))
-        key = _spelling(d, self._arrays)
+        key = self._spelling(d)
         if key not in self._objects:
             self._objects[key] = mi.load_dict({
                 k: (self.load(v) if _shared(k, v) else mitsuba_dict(v)) for k, v in d.items()})

@@ -180,12 +180,20 @@ class SplitMesh:
     to :meth:`faces` override them), and the names of the parts it was loaded with."""
 
     def __init__(self, spec, *, whole: tuple[str, ...] = (), split: bool = True):
-        self.spec, self.key, self.bsdf, self.whole = spec, spec.key, spec.bsdf, tuple(whole)
+        self.spec, self.whole = spec, tuple(whole)
         self.split = bool(split)  # False: the mesh was loaded whole, as one part
         self.all_faces = np.asarray(spec.faces)
         self.attributes = dict(spec.attributes or {})
         self.loaded = self._parts(self.attributes)  # the parts the scene is loaded with
         self.names = [p.name for p in self.loaded]
+
+    @property
+    def key(self) -> str:
+        return self.spec.key
+
+    @property
+    def bsdf(self) -> dict:
+        return self.spec.bsdf
 
     def specs(self) -> list:
         """The loaded parts as specs (see :func:`split_spec`): ``[spec]`` when unsplit."""
