@@ -7,8 +7,10 @@ it bulges (about 1.5-1.8 mm) in front of the *inner* shell; the inner shell carr
 a nearly flat disc out to about 6 mm from the axis with the pupil a short tube into the eye.
 
 Frame (:func:`eye_frame`). The centre is the outer shell's bounding-box centre. The axis points
-from it to the cornea: the centroid of the outer shell's front vertices weighted by how far
-they stand off the inner shell (the bulge), which is symmetric about the optical axis. The
+from it to the cornea: the centroid of the outer shell's front vertices (within 40 degrees of
+its vertex farthest from the centre in the half facing the world's +z: the farthest overall
+can lie at the back) weighted by how far they stand off the inner shell (the bulge), which is symmetric about
+the optical axis. The
 limbus radius is :data:`LIMBUS_BEYOND_CONTACT_MM` beyond where that stand-off falls to
 :data:`LIMBUS_SEPARATION_MM` (measured from the axis, in the plane perpendicular to it): the
 model's iris disc runs about that far past the shells' contact.
@@ -107,7 +109,12 @@ def eye_frame(outer_vertices, inner_vertices=None, inner_faces=None) -> EyeFrame
     centre = 0.5 * (V.min(axis=0) + V.max(axis=0))
     d = V - centre
     r = np.linalg.norm(d, axis=1)
-    axis = d[np.argmax(r)] / r.max()  # the most forward bulge
+    # The first guess: the farthest vertex from the centre in the half facing the world's front
+    # (+z). The farthest vertex overall can lie at the back: an identity that lengthens the
+    # shell behind (the optic stub) would turn the eye round, and the iris with it.
+    facing = d[:, 2] > 0.0
+    k = np.argmax(np.where(facing, r, -np.inf)) if facing.any() else np.argmax(r)
+    axis = d[k] / r[k]
     if inner_vertices is None:
         return _frame_from_axis(centre, axis, DEFAULT_LIMBUS_MM)
     from fxgen.proximity import SurfaceIndex

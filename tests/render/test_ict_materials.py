@@ -49,6 +49,7 @@ def test02_cornea_weight_is_one_on_the_axis_and_zero_at_the_back(ict):
     assert np.all(wv[(h > 0) & (rho < frame.limbus_mm - 0.5)] == 1.0)
 
 
+@pytest.mark.slow
 def test03_eye_frames_look_forward_and_uvs_map_the_front_linearly(ict):
     for side, sign in (("l", 1.0), ("r", -1.0)):
         frame = eyes.eye_frame_of(ict, f"eye_{side}.outer")
@@ -156,6 +157,7 @@ def _eye_on_axis(ict, res=64, spp=16):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test08_the_eye_renders_a_dark_pupil_a_brown_iris_and_an_opaque_sclera(ict, variant):
     img, mm, frame, *_ = _eye_on_axis(ict)
     assert np.isfinite(img).all()
@@ -173,6 +175,7 @@ def test08_the_eye_renders_a_dark_pupil_a_brown_iris_and_an_opaque_sclera(ict, v
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test09_export_writes_the_eye_textures_beside_the_scene(ict, variant, tmp_path):
     import mitsuba as mi
 
@@ -195,3 +198,45 @@ def test09_export_writes_the_eye_textures_beside_the_scene(ict, variant, tmp_pat
     assert all(s.has_vertex_texcoords() for s in sc.shapes())
     tex = mi.Bitmap(str(tmp_path / textures[0]))
     assert np.array_equal(np.array(tex), keep[1].bsdf["reflectance"]["data"])
+
+
+def _eye_shells(model, w, side):
+    """The outer and inner shell (vertices, faces) of one eye of identity weights ``w``, straight
+    from the model's modes (no head built)."""
+    from fxgen.face.ict import PARTS
+
+    out = []
+    for shell in ("outer", "inner"):
+        v0, v1, t0, t1 = model.parts[PARTS[f"eye_{side}.{shell}"][0]]
+        V = model.neutral[v0:v1] + np.tensordot(w, model.identity[:, v0:v1], axes=1)
+        out.append((V, model.triangles[t0:t1] - v0))
+    return out
+
+
+@pytest.mark.slow
+def test11_every_identity_looks_forward_with_its_iris_under_the_clear_cornea():
+    """Over 128 identities: the eye's axis looks forward, the eye's front-most point (what a
+    frontal camera sees first) is clear cornea, and the inner shell straight ahead of the eye's
+    centre maps into the painted iris, well inside the limbus. Seeds 0, 2 and 4 once had the axis turned to the back of the eyeball: white eyes."""
+    from fxgen.face.ict import identity_weights, load_model
+
+    model = load_model()
+    uv_per_mm = eyes.UV_FRONT / eyes.UV_FRONT_MM
+    bad = []
+    for seed in range(128):
+        w = identity_weights(seed)
+        for side in ("l", "r"):
+            (Vo, _), (Vi, Fi) = _eye_shells(model, w, side)
+            frame = eyes.eye_frame(Vo, Vi, Fi)
+            front_o = Vo[np.argmax(Vo[:, 2])]
+            # the inner shell's vertex on the line of sight of a frontal camera through the eye
+            ahead = Vi[:, 2] > frame.centre[2]
+            off = np.hypot(*(Vi[:, :2] - frame.centre[:2]).T)
+            front_i = Vi[np.argmin(np.where(ahead, off, np.inf))]
+            uv = eyes.eye_uv(front_i[None], frame)[0]
+            ok = (frame.axis[2] > 0.97
+                  and eyes.cornea_weight_at(front_o[None], frame)[0] == 1.0
+                  and np.hypot(*(uv - 0.5)) < uv_per_mm * (frame.limbus_mm - 1.0))
+            if not ok:
+                bad.append((seed, side))
+    assert bad == []
