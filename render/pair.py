@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import time as _time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -115,7 +116,7 @@ def render_image(scene, settings) -> tuple[np.ndarray, float]:
 def render_estimate(scene, settings) -> tuple[np.ndarray, np.ndarray | None, float]:
     """Like :func:`render_image`: (raw (h, w, 4) float32 RGBA, the per-sample variance
     (h, w, 3) float32 where the scene's integrator is ``rgbmoment``, else None, seconds)."""
-    pixels, variance, seconds, _ = _render(scene, settings)
+    pixels, variance, seconds, _, _ = _render(scene, settings)
     return pixels, variance, seconds
 
 
@@ -125,9 +126,20 @@ def _aov_channels(scene) -> list[str]:
     return list(integrator.aov_names()) if hasattr(integrator, "aov_names") else []
 
 
-def _render(scene, settings):
-    """``mi.render`` at the settings' spp and seed: (RGBA, variance or None, seconds, the
-    developed film (h, w, 4 + AOVs) float32 with its cut pixels settled)."""
+#: The seed of render pass ``i`` > 0 is the settings' seed plus ``i`` times this (mod 2^32):
+#: the passes draw other random numbers than pass 0 (which keeps the settings' seed, so a
+#: render in one pass is what it always was) and than each other.
+PASS_SEED_STEP = 0x9E3779B9
+
+
+def pass_seed(seed: int, index: int) -> int:
+    """The sampler seed of render pass ``index`` (see :data:`PASS_SEED_STEP`)."""
+    return (int(seed) + int(index) * PASS_SEED_STEP) % 2**32
+
+
+def _render_pass(scene, spp: int, seed: int):
+    """One ``mi.render``: (the developed film (h, w, 4 + AOVs) float32 with its cut pixels
+    settled, the raw film where the integrator records primary AOVs, seconds)."""
     import mitsuba as mi
 
     from render import film
@@ -135,9 +147,9 @@ def _render(scene, settings):
 
     integrator = scene.integrator()
     if hasattr(integrator, "prepare"):  # primaryaov: its buffers, before the render
-        integrator.prepare(scene, settings.spp)
+        integrator.prepare(scene, spp)
     start = _time.perf_counter()
-    img = mi.render(scene, spp=settings.spp, seed=settings.seed)
+    img = mi.render(scene, spp=spp, seed=seed)
     arr = np.array(img, dtype=np.float32)
     seconds = _time.perf_counter() - start
     names = _aov_channels(scene)
@@ -146,14 +158,62 @@ def _render(scene, settings):
                            f"{arr.shape[-1]} channels")
     moments = [f"nested.{n}" if f"nested.{n}" in names else n for n in MOMENT_AOVS]
     at = 4 + names.index(moments[0]) if moments[0] in names else None
-    if PRIMARY_AOVS[0] in names and getattr(integrator, "straddle", None) is not None:
-        samples = np.stack([np.array(b, np.float32) for b in integrator.straddle], axis=-1)
-        film.settle(arr, samples, integrator.layout, moments_at=at)
+    raw = None
+    if PRIMARY_AOVS[0] in names:
+        if getattr(integrator, "straddle", None) is not None:
+            samples = np.stack([np.array(b, np.float32) for b in integrator.straddle], axis=-1)
+            film.settle(arr, samples, integrator.layout, moments_at=at)
+        raw = np.array(scene.sensors()[0].film().bitmap(raw=True), dtype=np.float32)
+    return arr, raw, seconds, at
+
+
+def _render(scene, settings):
+    """``mi.render`` at the settings' spp and seed, in passes where one would trace more than
+    :data:`fxgen.spec.scene.MAX_LANES_PER_PASS` samples (:attr:`RenderSettings.passes`): (RGBA,
+    variance or None, seconds, the developed film (h, w, 4 + AOVs) float32 with its cut pixels
+    settled, the first pass's raw film where the integrator records primary AOVs).
+
+    Passes. Pass ``i`` renders its share of the samples with its own seed (:func:`pass_seed`);
+    the film is the passes' films weighted by their samples (float64, rounded to float32 once),
+    the moments likewise; the primary AOVs (tear mask, depth, normals: whole values, not
+    estimates) come from the first pass. The split depends on the spp, the film's size and the
+    sampler alone, so both images of a pair take the same passes with the same seeds: a pixel
+    whose samples never meet the tear is the same in both, and a rerun gives the same bits.
+    """
+    from render.integrator import MOMENT_AOVS, PRIMARY_AOVS
+
+    passes = settings.passes
+    if len(passes) == 1:
+        arr, raw, seconds, at = _render_pass(scene, settings.spp, settings.seed)
+    else:
+        log.info("%d spp over %d pixels: %d render passes (%s spp)", settings.spp,
+                 settings.pixels, len(passes), ", ".join(str(n) for n in passes))
+        total = None
+        seconds = 0.0
+        names = _aov_channels(scene)
+        dropped_at = (5 + names.index(PRIMARY_AOVS[0]) + 8) if PRIMARY_AOVS[0] in names else None
+        for i, n in enumerate(passes):
+            arr_i, raw_i, s_i, at = _render_pass(scene, n, pass_seed(settings.seed, i))
+            seconds += s_i
+            if i == 0:
+                first, raw = arr_i, raw_i
+                total = arr_i.astype(np.float64) * n
+            else:
+                total += arr_i.astype(np.float64) * n
+                if dropped_at is not None:  # the dropped samples' count is a sum over passes
+                    raw[..., dropped_at] += raw_i[..., dropped_at]
+        arr = (total / settings.spp).astype(np.float32)
+        if PRIMARY_AOVS[0] in names:  # whole values from the first pass, not averages
+            k = 4 + names.index(PRIMARY_AOVS[0])
+            arr[..., k:] = first[..., k:]
+            if at is not None and at > k:  # moments sit after the primary AOVs: averaged
+                arr[..., at:at + len(MOMENT_AOVS)] = (
+                    total[..., at:at + len(MOMENT_AOVS)] / settings.spp).astype(np.float32)
     variance = None
     if at is not None:
         n = len(MOMENT_AOVS) // 2
         variance = per_sample_variance(arr[..., at:at + n], arr[..., at + n:at + 2 * n])
-    return np.ascontiguousarray(arr[..., :4]), variance, seconds, arr
+    return np.ascontiguousarray(arr[..., :4]), variance, seconds, arr, raw
 
 
 def render_loaded(scene, settings, *, with_tear: bool) -> Image:
@@ -163,7 +223,7 @@ def render_loaded(scene, settings, *, with_tear: bool) -> Image:
     (:func:`render.masks.primary_aovs`)."""
     from render.integrator import PRIMARY_AOVS
 
-    pixels, variance, seconds, _ = _render(scene, settings)
+    pixels, variance, seconds, _, raw = _render(scene, settings)
     start = _time.perf_counter()
     names = _aov_channels(scene)
     if PRIMARY_AOVS[0] not in names:
@@ -173,9 +233,9 @@ def render_loaded(scene, settings, *, with_tear: bool) -> Image:
                             subpixels=MASK_SUBPIXELS if with_tear else 1)
         return Image(pixels, aovs.depth, aovs.normal, aovs.tear_mask if with_tear else None,
                      seconds, variance, _time.perf_counter() - start)
-    # The film's raw sums: R, G, B, A, the weight, then the AOVs. Each primary AOV is written
-    # by one sample of its pixel (or is a whole count): its sum is the value itself.
-    raw = np.array(scene.sensors()[0].film().bitmap(raw=True), dtype=np.float32)
+    # The film's raw sums (of the first pass): R, G, B, A, the weight, then the AOVs. Each
+    # primary AOV is written by one sample of its pixel (or is a whole count): its sum is the
+    # value itself.
     k = 5 + names.index(PRIMARY_AOVS[0])
     h, w = raw.shape[:2]
     cells = raw[..., k]
@@ -212,6 +272,33 @@ def per_sample_variance(m1: np.ndarray, m2: np.ndarray) -> np.ndarray:
     return np.clip(var, 0.0, np.finfo(np.float32).max).astype(np.float32)
 
 
+@lru_cache(maxsize=16)
+def _decode_environment_map(path: str, sha256: str | None) -> str | None:
+    """Why the image at ``path`` cannot be read by Mitsuba (decoded whole), or None."""
+    import mitsuba as mi
+
+    try:
+        mi.Bitmap(path)
+    except RuntimeError as err:
+        return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    return None
+
+
+def check_environment_map(stim) -> None:
+    """:class:`InputError` naming the key and file where the stimulus's environment map does not
+    decode to the end (a file truncated after a valid header passes the spec's check of its
+    first bytes, then fails inside Mitsuba's loader); decoded once per file and content."""
+    env = stim.lights.environment
+    if env is None or env.kind != "envmap":
+        return
+    sha = ((stim.full.get("lights") or {}).get("environment") or {}).get("sha256")
+    why = _decode_environment_map(str(env.filename), sha)
+    if why:
+        raise InputError(f"{stim.source}: key 'lights.environment.filename': {env.filename} does "
+                         f"not decode as an image ({why}); expected a whole OpenEXR or Radiance "
+                         "HDR file")
+
+
 class Renderer:
     """Renders the images of one stimulus (:class:`fxgen.spec.ResolvedStimulus`) frame by frame.
 
@@ -228,6 +315,7 @@ class Renderer:
                 f"{self.settings.rfilter!r}): other filters splat across pixels in an order that "
                 "varies with threads")
         self.choice = use_variant(variant or self.settings.variant)
+        check_environment_map(stim)
         if self.settings.variance:
             from render.integrator import moments_supported
 

@@ -9,6 +9,7 @@ has no memory for.
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Annotated, Literal
 
@@ -40,11 +41,13 @@ __all__ = [
     "LightRig",
     "MASK_SUBPIXELS",
     "MAX_PIXELS",
+    "MAX_LANES_PER_PASS",
     "MAX_SPP",
     "PRESET_KINDS",
     "RenderSettings",
     "check_film_memory",
     "load_preset",
+    "sample_passes",
 ]
 
 #: Stratified sub-pixel positions per pixel side of the tear-mask pass.
@@ -54,6 +57,12 @@ MASK_SUBPIXELS = 4
 MAX_PIXELS = 2**32 - 1
 #: Most samples per pixel: Mitsuba's sample count is a 32-bit integer.
 MAX_SPP = 2**32 - 1
+#: Most samples one ``mi.render`` call traces (its wavefront: a lane a sample). Mitsuba traces
+#: every sample of an image in one wavefront, and fxgen's integrator died with signal 11 at
+#: 2^28 lanes (512 x 512 at 1024 spp); a render with more samples is made in passes of at most
+#: this many lanes (:func:`sample_passes`). 2^26 keeps every preset in one pass (1024 x 1024 at
+#: 64 spp, 512 x 512 at 256).
+MAX_LANES_PER_PASS = 2**26
 #: Bytes of memory a rendered pixel needs at the peak (the film, the image, the rays of one pass,
 #: the masks, depth and normals, the files' buffers): 330 measured between 1024 x 1024 and
 #: 2048 x 2048 on the procedural head, rounded up.
@@ -202,6 +211,48 @@ class RenderSettings(Model):
     def pixels(self) -> int:
         return int(self.resolution[0]) * int(self.resolution[1])
 
+    @property
+    def passes(self) -> tuple[int, ...]:
+        """The samples per pixel of each render pass (:func:`sample_passes`)."""
+        return sample_passes(self.spp, self.pixels, self.sampler)
+
+
+def _largest_allowed(n: int, sampler: str) -> int:
+    """The largest sample count at most ``n`` (>= 1) that ``sampler`` takes as it is: a square
+    for ``stratified`` and ``multijitter``, a power of two for ``ldsampler``, any for
+    ``independent``."""
+    if sampler in ("stratified", "multijitter"):
+        return math.isqrt(n) ** 2
+    if sampler == "ldsampler":
+        return 1 << (n.bit_length() - 1)
+    return n
+
+
+def sample_passes(spp: int, pixels: int, sampler: str = "independent", *,
+                  max_lanes: int | None = None) -> tuple[int, ...]:
+    """How a render of ``spp`` samples per pixel over ``pixels`` pixels is split into passes of
+    at most ``max_lanes`` (default :data:`MAX_LANES_PER_PASS`) samples each: ``(spp,)`` where
+    it fits in one (so such renders are as they always were), else the passes' sample counts,
+    summing to ``spp``. Each pass's count is one the sampler takes as it is (a square for the
+    stratified samplers; see :func:`_largest_allowed`), as large as the bound allows: equal
+    passes of the largest such count, and smaller ones for the rest. A film whose every pixel
+    cannot get even one sample in a pass has been refused by :func:`check_film_memory`; here
+    such a film gets passes of 1.
+    """
+    max_lanes = MAX_LANES_PER_PASS if max_lanes is None else int(max_lanes)
+    spp, pixels = int(spp), int(pixels)
+    if spp * pixels <= max_lanes:
+        return (spp,)
+    cap = max(1, max_lanes // max(pixels, 1))
+    out = []
+    left = spp
+    while left:
+        n = _largest_allowed(min(left, cap), sampler)
+        reps = left // n
+        out += [n] * reps
+        left -= n * reps
+    return tuple(out)
+
 
 def _machine_memory() -> int | None:
     try:
@@ -218,6 +269,13 @@ def check_film_memory(settings: RenderSettings, where: str = "", *, memory: int 
     more than :data:`MEMORY_SHARE` of the machine's memory (``memory`` bytes; default: this
     machine's) is refused before anything is allocated.
     """
+    if settings.pixels > MAX_LANES_PER_PASS:
+        w, h = settings.resolution
+        prefix = f"{where}: " if where else ""
+        raise InputError(
+            f"{prefix}key 'render.resolution': a {w} x {h} film is {settings.pixels} pixels, more "
+            f"than the {MAX_LANES_PER_PASS} samples one render pass may trace "
+            "(MAX_LANES_PER_PASS): one sample a pixel would not fit in a pass")
     memory = _machine_memory() if memory is None else memory
     need = settings.pixels * (BYTES_PER_PIXEL + (VARIANCE_BYTES_PER_PIXEL if settings.variance else 0))
     if memory is not None and need > MEMORY_SHARE * memory:
