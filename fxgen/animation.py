@@ -4,18 +4,25 @@
 
 * ``frame_0000.ply``, ``frame_0001.ply``, ... : the skin at each time (binary little-endian
   PLY, float64 vertices, the input skin's vertex order and faces, no parts);
-* ``animation.glb``: one glTF 2.0 binary that Blender and glTF viewers open and play.  Structure:
-  a root node ``face`` (scale 0.001: the data are millimetres, glTF's unit is the metre) whose
-  children are the skin node and one static node per face part (eyes).  The skin mesh has
-  POSITION / NORMAL (the rest pose, float32) and uint32 indices, and **one morph target per
-  frame**: target ``k`` holds frame ``k``'s displacement from the rest pose (POSITION) and the
-  change of its normals (NORMAL), as *sparse* accessors over the vertices that ever move (resp.
-  whose normal changes), all targets sharing one index buffer view.  One animation, ``play``,
-  has one channel on the skin node's ``weights`` with LINEAR interpolation: its keyframe ``k``
-  at ``times[k]`` (shifted so the first key is at 0 when ``times[0] < 0``; glTF needs
-  non-negative key times) has weight 1 on target ``k`` and 0 elsewhere, so playback shows frame
-  ``k`` at its time and blends linearly between neighbouring frames.  Target names are in
-  ``mesh.extras.targetNames`` (Blender names its shape keys after them);
+* ``animation.glb``: one glTF 2.0 binary that Blender, three.js and glTF viewers open and play:
+  the same animation as the PLY frames.  Structure: a root node ``face`` (scale 0.001: the data
+  are millimetres, glTF's unit is the metre) whose children are the skin node and one node per
+  face part (eyes, teeth, lashes, ...).  Each mesh has POSITION / NORMAL (the rest pose,
+  float32) and uint32 indices.  Morph targets, as *sparse* accessors over the vertices they
+  move: **one per blendshape** that moves at any of the times (its full-weight displacement and
+  normal change, named after it, on the skin and on every part it moves) and, with pattern
+  layers, **one per frame** on the skin holding that frame's wrinkles (the layers' displacement
+  along the rest normals) and the rest of its normals' change there.  One animation, ``play``,
+  with a LINEAR ``weights`` channel per mesh with targets: at key ``k`` (``times[k]``, shifted
+  so the first key is at 0 when ``times[0] < 0``; glTF needs non-negative key times) the
+  blendshapes' weights at that time and weight 1 on frame ``k``'s wrinkle target, 0 on the
+  others; so at each key the skin is the PLY frame (to float32 precision), and between keys
+  the movement blends linearly.  Target names are in ``mesh.extras.targetNames`` (Blender names
+  its shape keys after them).  The scene's ``extras`` give ``time_start_s``, ``time_end_s``
+  and, where the keys are evenly spaced at a whole number of frames a second, ``fps``;
+* ``blender_open_animation.py``: ``blender --python blender_open_animation.py`` opens the GLB
+  with the scene's frame rate and range set from those (Blender's importer leaves 24 fps and
+  frames 1-250);
 * ``manifest.json``: the times, each layer's paper ``t`` and envelope per frame, and the files.
 
 The files are written into a staging folder and moved into place together at the end: a
@@ -44,6 +51,8 @@ __all__ = ["AnimationFiles", "read_accessor", "read_glb", "write_animation"]
 log = logging.getLogger(__name__)
 
 _GLB_MAGIC = 0x46546C67  # "glTF"
+#: The Blender script written beside the GLB: imports it with the timeline set.
+BLENDER_SCRIPT = "blender_open_animation.py"
 _CHUNK_JSON = 0x4E4F534A
 _CHUNK_BIN = 0x004E4942
 _FLOAT, _UINT = 5126, 5125
@@ -205,42 +214,81 @@ def read_accessor(doc: dict, binary: bytes, index: int) -> np.ndarray:
     return out
 
 
-def _build_glb(face: Face, deformer: Deformer, times: np.ndarray, frames_pos, frames_nrm,
-               nrm_ids: np.ndarray, target_names: list[str], tear_frames=()) -> bytes:
-    skin = face.skin
-    rest = np.asarray(skin.vertices, dtype=np.float64)
-    n = len(rest)
-    b = _GltfBuilder()
-    rest_n = vertex_normals(rest, skin.faces).astype(np.float32)
-    pos = b.accessor(rest.astype(np.float32), "VEC3", target=_ARRAY_BUFFER, minmax=True)
-    nrm = b.accessor(rest_n, "VEC3", target=_ARRAY_BUFFER)
-    ind = b.accessor(np.asarray(skin.faces, dtype=np.uint32).reshape(-1), "SCALAR",
+@dataclass(frozen=True, eq=False)
+class _Target:
+    """One morph target: its name and its sparse POSITION and NORMAL deltas (ids, (m, 3))."""
+
+    name: str
+    pos_ids: np.ndarray
+    pos: np.ndarray
+    nrm_ids: np.ndarray
+    nrm: np.ndarray
+
+
+def _sparse(delta: np.ndarray, tol: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(ids, values) of the rows of ``delta`` (n, 3) that are not all within ``tol`` of 0."""
+    ids = np.flatnonzero(np.abs(delta).max(axis=1) > tol)
+    return ids, delta[ids].astype(np.float32)
+
+
+def _morph_mesh(b: "_GltfBuilder", name: str, vertices, faces, material: int, targets,
+                views: dict) -> dict:
+    """A glTF mesh at rest (``vertices``, ``faces``) with ``targets`` (:class:`_Target`): each a
+    pair of sparse accessors; targets whose ids are the same array share one index view."""
+    v = np.asarray(vertices, dtype=np.float64)
+    pos = b.accessor(v.astype(np.float32), "VEC3", target=_ARRAY_BUFFER, minmax=True)
+    nrm = b.accessor(vertex_normals(v, faces).astype(np.float32), "VEC3", target=_ARRAY_BUFFER)
+    ind = b.accessor(np.asarray(faces, dtype=np.uint32).reshape(-1), "SCALAR",
                      target=_ELEMENT_ARRAY_BUFFER)
-    ids = deformer.vertex_ids
-    if len(ids) == 0:  # a sparse accessor needs at least one index
-        ids = np.zeros(1, dtype=np.int64)
-    pos_iv = b.view(ids.astype(np.uint32))
-    nrm_ids = nrm_ids if len(nrm_ids) else np.zeros(1, dtype=np.int64)
-    nrm_iv = pos_iv if np.array_equal(nrm_ids, ids) else b.view(nrm_ids.astype(np.uint32))
-    targets = []
-    for dpos, dnrm in zip(frames_pos, frames_nrm):
-        targets.append({"POSITION": b.sparse_vec3(n, pos_iv, dpos),
-                        "NORMAL": b.sparse_vec3(n, nrm_iv, dnrm)})
+    prim = {"attributes": {"POSITION": pos, "NORMAL": nrm}, "indices": ind, "mode": 4,
+            "material": material}
+    out = {"name": name, "primitives": [prim]}
+    if targets:
+        def index_view(ids):
+            ids = ids if len(ids) else np.zeros(1, dtype=np.int64)  # a sparse accessor needs one
+            key = id(ids)
+            if key not in views:
+                views[key] = (b.view(ids.astype(np.uint32)), ids)
+            return views[key][0], len(ids)
+
+        prim["targets"] = []
+        for t in targets:
+            pv, pn = index_view(t.pos_ids)
+            nv, nn = index_view(t.nrm_ids)
+            pos_vals = t.pos if len(t.pos_ids) else np.zeros((1, 3), np.float32)
+            nrm_vals = t.nrm if len(t.nrm_ids) else np.zeros((1, 3), np.float32)
+            prim["targets"].append({"POSITION": b.sparse_vec3(len(v), pv, pos_vals[:pn]),
+                                    "NORMAL": b.sparse_vec3(len(v), nv, nrm_vals[:nn])})
+        out["weights"] = [0.0] * len(targets)
+        out["extras"] = {"targetNames": [t.name for t in targets]}
+    return out
+
+
+def _build_glb(face: Face, times: np.ndarray, skin_targets, part_targets: dict, weights,
+               tear_frames=(), frame_names=()) -> bytes:
+    """The GLB (see the module text): ``skin_targets`` and ``part_targets[name]`` are lists of
+    :class:`_Target`; ``weights[mesh]`` (k, n_targets) each mesh's target weights at each key
+    (``"skin"`` and each part name with targets)."""
+    b = _GltfBuilder()
     k = len(times)
     key_times = (times - min(0.0, float(times[0]))).astype(np.float32)
     t_acc = b.accessor(key_times, "SCALAR", minmax=True)
-    w_acc = b.accessor(np.eye(k, dtype=np.float32).reshape(-1), "SCALAR")
-
+    views: dict = {}
     materials = [{"name": "skin", "pbrMetallicRoughness": {
         "baseColorFactor": list(_MATERIAL_COLOURS["skin"]), "metallicFactor": 0.0,
         "roughnessFactor": 0.6}}]
-    meshes = [{"name": "skin", "primitives": [{
-        "attributes": {"POSITION": pos, "NORMAL": nrm}, "indices": ind, "mode": 4,
-        "material": 0, "targets": targets}],
-        "weights": [0.0] * k, "extras": {"targetNames": target_names}}]
-    nodes = [{"name": "face", "scale": [0.001, 0.001, 0.001], "children": []},
+    meshes = [_morph_mesh(b, "skin", face.skin.vertices, face.skin.faces, 0, skin_targets, views)]
+    nodes = [{"name": "face", "scale": [0.001, 0.001, 0.001], "children": [1]},
              {"name": "skin", "mesh": 0}]
-    nodes[0]["children"].append(1)
+    samplers, channels = [], []
+
+    def animate_weights(node: int, w) -> None:
+        samplers.append({"input": t_acc, "interpolation": "LINEAR",
+                         "output": b.accessor(np.asarray(w, np.float32).reshape(-1), "SCALAR")})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "weights"}})
+
+    if skin_targets:
+        animate_weights(1, weights["skin"])
     mat_index = {}
     for name, part in face.parts.items():
         if part.material not in mat_index:
@@ -251,43 +299,53 @@ def _build_glb(face: Face, deformer: Deformer, times: np.ndarray, frames_pos, fr
                 mat["alphaMode"] = "BLEND"
             materials.append(mat)
             mat_index[part.material] = len(materials) - 1
-        meshes.append(b.static_mesh(name, part.mesh, mat_index[part.material]))
+        targets = part_targets.get(name, [])
+        meshes.append(_morph_mesh(b, name, part.mesh.vertices, part.mesh.faces,
+                                  mat_index[part.material], targets, views))
         nodes.append({"name": name, "mesh": len(meshes) - 1})
         nodes[0]["children"].append(len(nodes) - 1)
+        if targets:
+            animate_weights(len(nodes) - 1, weights[name])
     # Tears change topology from frame to frame: one node per tear per frame, shown (scale 1)
     # only at its own key time by a STEP scale channel.
-    samplers = [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"}]
-    channels = [{"sampler": 0, "target": {"node": 1, "path": "weights"}}]
     if any(tear_frames):
         materials.append({"name": "tear_water", "alphaMode": "BLEND", "pbrMetallicRoughness": {
             "baseColorFactor": list(_MATERIAL_COLOURS.get("cornea", (0.9, 0.95, 1.0, 0.3))),
             "metallicFactor": 0.0, "roughnessFactor": 0.05}})
         water = len(materials) - 1
-    for k, tears in enumerate(tear_frames):
+    for j, tears in enumerate(tear_frames):
         for name, mesh in tears:
-            meshes.append(b.static_mesh(f"{name}_{target_names[k]}", mesh, water))
-            shown = np.zeros((len(times), 3), dtype=np.float32)
-            shown[k] = 1.0
-            nodes.append({"name": f"{name}_{target_names[k]}", "mesh": len(meshes) - 1,
-                          "scale": [1.0, 1.0, 1.0] if k == 0 else [0.0, 0.0, 0.0]})
+            meshes.append(b.static_mesh(f"{name}_{frame_names[j]}", mesh, water))
+            shown = np.zeros((k, 3), dtype=np.float32)
+            shown[j] = 1.0
+            nodes.append({"name": f"{name}_{frame_names[j]}", "mesh": len(meshes) - 1,
+                          "scale": [1.0, 1.0, 1.0] if j == 0 else [0.0, 0.0, 0.0]})
             nodes[0]["children"].append(len(nodes) - 1)
             samplers.append({"input": t_acc, "output": b.accessor(shown, "VEC3"),
                              "interpolation": "STEP"})
             channels.append({"sampler": len(samplers) - 1,
                              "target": {"node": len(nodes) - 1, "path": "scale"}})
     binary = b.binary()
+    # The timeline (Blender's importer keeps 24 fps and frames 1-250): the keys' rate, where
+    # the keys are evenly spaced a whole number of frames a second apart, and their span.
+    extras = {"time_start_s": float(key_times[0]), "time_end_s": float(key_times[-1])}
+    if k > 1:
+        rate = 1.0 / float(np.diff(times).mean())
+        if np.allclose(np.diff(times), 1.0 / rate, rtol=0, atol=1e-6) and abs(rate - round(rate)) < 1e-6:
+            extras["fps"] = int(round(rate))
     doc = {
         "asset": {"version": "2.0", "generator": "fxgen.animation"},
         "scene": 0,
-        "scenes": [{"name": "fxgen", "nodes": [0]}],
+        "scenes": [{"name": "fxgen", "nodes": [0], "extras": extras}],
         "nodes": nodes,
         "meshes": meshes,
         "materials": materials,
-        "animations": [{"name": "play", "samplers": samplers, "channels": channels}],
         "accessors": b.accessors,
         "bufferViews": b.buffer_views,
         "buffers": [{"byteLength": len(binary)}],
     }
+    if channels:
+        doc["animations"] = [{"name": "play", "samplers": samplers, "channels": channels}]
     return _glb_bytes(doc, binary)
 
 
@@ -338,6 +396,82 @@ def _one_ring(faces: np.ndarray, ids: np.ndarray, n: int) -> np.ndarray:
     return np.flatnonzero(member)
 
 
+class _GlbTargets:
+    """The morph targets of the GLB of ``source`` at ``times``, gathered frame by frame.
+
+    The skin at time ``t`` is ``rest + P(t) n_rest + sum_i w_i(t) delta_i``
+    (:class:`fxgen.frames.FrameSource`). So the GLB has, on the skin, one target per blendshape
+    that moves at any of the times (``delta_i``, named after it; its normals' change at full
+    weight) and, where there are pattern layers, one target per frame holding that frame's
+    wrinkles (``P(t) n_rest`` over the layers' vertices) and the rest of its normals' change
+    near them; on each part a blendshape moves (eyes, teeth, lashes, ...) the same
+    blendshapes' targets. The weights at key ``k`` are the blendshapes' weights at
+    ``times[k]`` (and 1 on frame ``k``'s wrinkle target), so the GLB's skin at each key is the
+    PLY frame's, to float32 precision.
+    """
+
+    def __init__(self, source, times):
+        face = source.face
+        self.face = face
+        self.times = times
+        self.deformer = source.deformer
+        rest = np.asarray(face.skin.vertices, dtype=np.float64)
+        self.rest = rest
+        self.faces = np.asarray(face.skin.faces, dtype=np.int64)
+        self.rest_n = vertex_normals(rest, self.faces)
+        w = [source.weights_at(float(t)) for t in times]
+        self.shapes = sorted({name for wt in w for name, v in wt.items() if v != 0.0})
+        self.W = np.array([[wt.get(name, 0.0) for name in self.shapes] for wt in w],
+                          dtype=np.float64).reshape(len(times), len(self.shapes))
+        self.skin_targets: list[_Target] = []
+        self.part_targets: dict[str, list[_Target]] = {}
+        self.part_shapes: dict[str, list[int]] = {}
+        self.shape_dn = np.zeros((len(self.shapes), len(rest), 3))
+        for i, name in enumerate(self.shapes):
+            delta = face.morphs.skin_delta({name: 1.0})
+            self.shape_dn[i] = vertex_normals(rest + delta, self.faces) - self.rest_n
+            self.skin_targets.append(_Target(name, *_sparse(delta), *_sparse(self.shape_dn[i], 1e-6)))
+            for part, d in face.morphs.part_deltas({name: 1.0}).items():
+                if part not in face.parts or not np.any(d):
+                    continue
+                mesh = face.parts[part].mesh
+                pv = np.asarray(mesh.vertices, dtype=np.float64)
+                dn = vertex_normals(pv + d, mesh.faces) - vertex_normals(pv, mesh.faces)
+                self.part_targets.setdefault(part, []).append(
+                    _Target(name, *_sparse(d), *_sparse(dn, 1e-6)))
+                self.part_shapes.setdefault(part, []).append(i)
+        self.wrinkles = self.deformer is not None and len(self.deformer.vertex_ids) > 0
+        if self.wrinkles:
+            self.ids = np.asarray(self.deformer.vertex_ids, dtype=np.int64)
+            self.nrm_ids = _one_ring(self.faces, self.ids, len(rest))
+        self.frame_targets: list[_Target] = []
+
+    def add_frame(self, k: int, t: float, verts: np.ndarray) -> None:
+        """Frame ``k``'s wrinkle target, from its skin ``verts`` (n, 3) at time ``t``."""
+        if not self.wrinkles:
+            return
+        wrinkle = (self.deformer.deform(t)[self.ids] - self.rest[self.ids]).astype(np.float32)
+        dn = vertex_normals(verts, self.faces)[self.nrm_ids] - self.rest_n[self.nrm_ids]
+        if len(self.shapes):
+            dn = dn - np.tensordot(self.W[k], self.shape_dn[:, self.nrm_ids], axes=1)
+        self.frame_targets.append(_Target(f"frame_{k}", self.ids, wrinkle, self.nrm_ids,
+                                          dn.astype(np.float32)))
+
+    def glb(self, tear_frames, frame_names) -> bytes:
+        k = len(self.times)
+        targets = self.skin_targets + [
+            _Target(frame_names[j], t.pos_ids, t.pos, t.nrm_ids, t.nrm)
+            for j, t in enumerate(self.frame_targets)]
+        skin_w = self.W
+        if self.frame_targets:
+            skin_w = np.concatenate([self.W, np.eye(k)], axis=1)
+        weights = {"skin": skin_w}
+        for part, cols in self.part_shapes.items():
+            weights[part] = self.W[:, cols]
+        return _build_glb(self.face, self.times, targets, self.part_targets, weights,
+                          tear_frames, frame_names)
+
+
 def write_animation(source, times, out_dir, *, ply: bool = True, glb: bool = True,
                     info: dict | None = None) -> AnimationFiles:
     """Write the animated face: PLY frames, ``animation.glb`` and ``manifest.json``, all of them
@@ -374,15 +508,13 @@ def write_animation(source, times, out_dir, *, ply: bool = True, glb: bool = Tru
     out = Path(out_dir)
     skin_faces = np.asarray(face.skin.faces, dtype=np.int64)
     n = len(face.skin.vertices)
-    rest_n = vertex_normals(face.skin.vertices, skin_faces)
-    nrm_ids = _one_ring(skin_faces, deformer.vertex_ids, n)
     digits = max(4, len(str(len(times) - 1)))
     names = [f"frame_{k:0{digits}d}" for k in range(len(times))]
     frame_names: list[str] = []
     tear_names: list[str] = []
     tear_frames: list[tuple] = []
     tear_counts: list[dict] = []
-    d_pos, d_nrm = [], []
+    glb_parts = _GlbTargets(source, times) if glb else None
     with staged_dir(out) as stage:
         for k, t in enumerate(times):
             frame = source.at(float(t), wetness=False)
@@ -398,14 +530,11 @@ def write_animation(source, times, out_dir, *, ply: bool = True, glb: bool = Tru
                         tear_names.append(f"{name}_{names[k]}.ply")
                         (stage / tear_names[-1]).write_bytes(_ply_bytes(mesh.vertices, mesh.faces))
             if glb:
-                rest_u = deformer.rest_vertices[deformer.vertex_ids]
-                d_pos.append((verts[deformer.vertex_ids].astype(np.float32)
-                              - rest_u.astype(np.float32)))
-                nn = vertex_normals(verts, skin_faces)
-                d_nrm.append((nn[nrm_ids] - rest_n[nrm_ids]).astype(np.float32))
+                glb_parts.add_frame(k, float(t), verts)
         if glb:
-            (stage / "animation.glb").write_bytes(
-                _build_glb(face, deformer, times, d_pos, d_nrm, nrm_ids, names, tear_frames))
+            (stage / "animation.glb").write_bytes(glb_parts.glb(tear_frames, names))
+            (stage / BLENDER_SCRIPT).write_bytes((Path(__file__).parent / "data" / BLENDER_SCRIPT)
+                                                 .read_bytes())
         tear_specs = [t.model_dump(mode="json") for t in source.tear_specs]
         manifest = {
             "generator": "fxgen.animation",
@@ -430,11 +559,16 @@ def write_animation(source, times, out_dir, *, ply: bool = True, glb: bool = Tru
                 "frames": frame_names,
                 "tear_frames": tear_names,
                 "glb": "animation.glb" if glb else None,
-                "glb_layout": "root node 'face' (scale 0.001, mm to m) > skin node with one "
-                              "sparse morph target per frame + static part nodes; animation "
-                              "'play': LINEAR weights, weight 1 on target k at times[k]; tears: "
-                              "one node per tear per frame, STEP scale 1 at its own time and 0 "
-                              "elsewhere",
+                "blender_script": BLENDER_SCRIPT if glb else None,
+                "glb_layout": "root node 'face' (scale 0.001, mm to m) > skin node and one node "
+                              "per part; morph targets: one per blendshape (named after it, on "
+                              "the skin and on each part it moves) and, with pattern layers, one "
+                              "per frame holding its wrinkles (on the skin); animation 'play': "
+                              "LINEAR weights, at times[k] the blendshapes' weights and 1 on "
+                              "frame k's wrinkle target; tears: one node per tear per frame, "
+                              "STEP scale 1 at its own time and 0 elsewhere; scene extras: "
+                              "time_start_s, time_end_s, fps (evenly spaced keys)",
+                "glb_blendshapes": glb_parts.shapes if glb else [],
             },
         }
         if info:

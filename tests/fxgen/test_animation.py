@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -201,3 +202,148 @@ def test_tears_follow_frames_in_ply_and_glb(tmp_path):
         assert np.array_equal(scale[:, 0], (np.arange(3) == k).astype(np.float32))
         node = doc["nodes"][ch["target"]["node"]]
         assert node["name"] == f"shed_left_{files.frames[k].stem}"
+
+
+# -- the scan-based head: blendshape movement, parts and tears in the GLB --------------------------
+
+_BLENDER_DUMP = """
+import sys, numpy as np, bpy
+glb, script, out = sys.argv[sys.argv.index("--") + 1:]
+ns = {"__name__": "fxgen_blender_open"}
+exec(open(script).read(), ns)
+ns["open_animation"](glb)
+scene = bpy.context.scene
+result = {"range": np.array([scene.frame_start, scene.frame_end, scene.render.fps])}
+for name in ("skin", "eyelashes_l"):
+    obj = bpy.data.objects[name]
+    world = obj.matrix_world
+    rest = np.array([(world @ v.co)[:] for v in obj.data.vertices])
+    result[name + "_rest"] = rest
+    for f in range(scene.frame_start, scene.frame_end + 1):
+        scene.frame_set(f)
+        ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        m = ev.to_mesh()
+        result[f"{name}_{f}"] = np.array([(world @ v.co)[:] for v in m.vertices])
+        ev.to_mesh_clear()
+np.savez(out, **result)
+"""
+
+
+@pytest.fixture(scope="module")
+def crying_glb(tmp_path_factory):
+    """``fxgen mesh --expression crying --tear shed --side left --times 0:1:0.25`` on the
+    default head (its mean identity, no hair)."""
+    from cli.jobs import write_mesh_animation
+    from fxgen.face.ict import ict_head
+    from fxgen.spec import default_tear
+
+    face = ict_head(None, hair=())
+    ex = load_expression("crying")
+    out = tmp_path_factory.mktemp("crying")
+    files = write_mesh_animation(face, ex.layers, [default_tear("shed", "left")], "0:1:0.25",
+                                 out, blendshapes=ex.blendshapes)
+    return face, files, out
+
+
+def _glb_positions(doc, binary, mesh_index, weights):
+    """A mesh's positions with its morph targets at ``weights`` (float64)."""
+    prim = doc["meshes"][mesh_index]["primitives"][0]
+    pos = read_accessor(doc, binary, prim["attributes"]["POSITION"]).astype(np.float64)
+    for w, t in zip(weights, prim.get("targets", [])):
+        if w:
+            pos += w * read_accessor(doc, binary, t["POSITION"])
+    return pos
+
+
+def _weights_at_keys(doc, binary, node_index):
+    anim = doc["animations"][0]
+    ch = next(c for c in anim["channels"]
+              if c["target"] == {"node": node_index, "path": "weights"})
+    sampler = anim["samplers"][ch["sampler"]]
+    keys = read_accessor(doc, binary, sampler["input"]).ravel()
+    return read_accessor(doc, binary, sampler["output"]).reshape(len(keys), -1)
+
+
+@pytest.mark.slow
+def test20_the_glb_is_the_animation_the_ply_frames_are(crying_glb):
+    """Every moving skin vertex, the parts with them (lashes, teeth), tears on the skin, and
+    the timeline: at each key the GLB's skin is the PLY frame (the blendshapes' movement
+    included, not only the wrinkle layers' vertices)."""
+    import trimesh as _trimesh
+
+    from fxgen.frames import FrameSource
+    from fxgen.proximity import SurfaceIndex
+
+    face, files, out = crying_glb
+    doc, binary = read_glb(files.glb)
+    nodes = {nd["name"]: i for i, nd in enumerate(doc["nodes"])}
+    skin_w = _weights_at_keys(doc, binary, nodes["skin"])
+    ex = load_expression("crying")
+    src = FrameSource(face, ex.layers, (), ex.blendshapes)
+    moved_most = 0.0
+    for k, t in enumerate(files.times):
+        ply = _trimesh.load(files.frames[k], process=False).vertices
+        glb = _glb_positions(doc, binary, doc["nodes"][nodes["skin"]]["mesh"], skin_w[k])
+        assert np.abs(glb - ply).max() < 1e-3, k  # float32 of ~100 mm coordinates
+        moved_most = max(moved_most, float(np.linalg.norm(ply - face.skin.vertices, axis=1).max()))
+        # the parts: the lashes move with the lid, as the frame source moves them
+        lashes = _weights_at_keys(doc, binary, nodes["eyelashes_l"])[k]
+        part = _glb_positions(doc, binary, doc["nodes"][nodes["eyelashes_l"]]["mesh"], lashes)
+        expect = src.face_at(float(t)).parts["eyelashes_l"].mesh.vertices
+        assert np.abs(part - expect).max() < 1e-3, k
+        # the tear of the frame lies on the frame's skin: its nearest skin point within 0.3 mm
+        tear = _trimesh.load(out / f"shed_left_{files.frames[k].stem}.ply", process=False)
+        gap = SurfaceIndex(glb, face.skin.faces).closest(tear.vertices)[1]
+        assert np.percentile(gap, 5) < 0.3, k
+    assert moved_most > 3.0  # crying moves the face by millimetres, not only the wrinkles
+    extras = doc["scenes"][0]["extras"]
+    assert extras == {"time_start_s": 0.0, "time_end_s": 1.0, "fps": 4}
+    assert (out / "blender_open_animation.py").is_file()
+
+
+@pytest.mark.slow
+def test21_blender_imports_the_glb_as_the_ply_frames(crying_glb, tmp_path):
+    """Blender 4.5 (``$FXGEN_CYCLES_PYTHON``, a Python with ``bpy``) opens the GLB through the
+    script beside it: the timeline spans the animation's frames, and at each frame the skin and
+    the lashes, evaluated with their shape keys, are the PLY frame's and the frame source's."""
+    import subprocess
+
+    import trimesh as _trimesh
+    from scipy.spatial import cKDTree
+
+    from fxgen.frames import FrameSource
+    from render import cycles_scene as cs
+
+    exe, why = cs.find_python()
+    if exe is None:
+        if os.environ.get("FXGEN_REQUIRE_CYCLES"):
+            pytest.fail(why)
+        pytest.skip(why)
+    face, files, out = crying_glb
+    script = tmp_path / "dump.py"
+    script.write_text(_BLENDER_DUMP)
+    dump = tmp_path / "dump.npz"
+    done = subprocess.run([exe, str(script), "--", str(files.glb),
+                           str(out / "blender_open_animation.py"), str(dump)],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    got = np.load(dump)
+    assert list(got["range"]) == [0, 4, 4]
+    ex = load_expression("crying")
+    src = FrameSource(face, ex.layers, (), ex.blendshapes)
+    # Blender's world is in metres, +z up (glTF's +y up turned), and its mesh may repeat vertices:
+    # each of its vertices is matched to the rest vertex it sits on.
+    def to_mm(v):
+        return np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1) * 1000.0
+
+    for name, rest in (("skin", face.skin.vertices), ("eyelashes_l",
+                                                       face.parts["eyelashes_l"].mesh.vertices)):
+        dist, match = cKDTree(rest).query(to_mm(got[f"{name}_rest"]))
+        assert dist.max() < 1e-3, name
+        for f, t in enumerate(files.times):
+            if name == "skin":
+                expect = _trimesh.load(files.frames[f], process=False).vertices
+            else:
+                expect = src.face_at(float(t)).parts[name].mesh.vertices
+            err = np.abs(to_mm(got[f"{name}_{f}"]) - expect[match]).max()
+            assert err < 2e-3, (name, f, err)
