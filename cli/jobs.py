@@ -901,6 +901,10 @@ def frame_times(stim, frames: int | None = None, fps: float = 25.0) -> tuple[flo
     """The spec's times, or ``frames`` times at ``fps`` from its first time."""
     if frames is None:
         return stim.times
+    from fxgen.spec.times import MAX_FRAMES
+
+    if not 0 < int(frames) <= MAX_FRAMES:
+        raise InputError(f"frames = {frames!r}: expected 1 to MAX_FRAMES={MAX_FRAMES}")
     fps = check_fps(fps)
     t0 = stim.times[0]
     return parse_times([t0 + i / fps for i in range(int(frames))])

@@ -25,10 +25,12 @@ EXIT_INTERRUPTED = 130
 
 
 def console(stderr: bool = False):
-    """The console every command prints to (messages stay on one line)."""
+    """The console every command prints to (messages stay on one line). Plain text: no
+    markup, no emoji codes, no highlighting, so a name such as ``[red]x:smile:.obj`` prints as
+    typed; a line that styles itself says ``markup=True`` and escapes what it quotes."""
     from rich.console import Console
 
-    return Console(stderr=stderr, highlight=False, soft_wrap=True)
+    return Console(stderr=stderr, highlight=False, soft_wrap=True, markup=False, emoji=False)
 
 
 # -- argument types ------------------------------------------------------------------------------
@@ -64,6 +66,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _frame_count(text: str) -> int:
+    from fxgen.spec.times import MAX_FRAMES
+
+    value = _positive_int(text)
+    if value > MAX_FRAMES:
+        raise argparse.ArgumentTypeError(f"{value} frames is more than MAX_FRAMES={MAX_FRAMES} "
+                                         "(the most any animation command renders)")
     return value
 
 
@@ -653,7 +665,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("animate", cmd_animate, "render a stimulus as frames, GIF and MP4, updating the scene in place")
     _stimulus_args(p)
-    p.add_argument("--frames", type=_positive_int, default=None, help="frames from the spec's first time")
+    p.add_argument("--frames", type=_frame_count, default=None,
+                   help="frames from the spec's first time (at most 2000)")
     p.add_argument("--fps", type=float, default=25.0, help="frames per second")
     p.add_argument("--mode", choices=("inplace", "rebuild"), default="inplace", help="scene update strategy")
 

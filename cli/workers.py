@@ -39,7 +39,8 @@ from pathlib import Path
 from fxgen.errors import InputError
 
 __all__ = ["ALLOWED_FAILURES", "CONNECT_TIMEOUT_S", "DaskPool", "FxgenWorkerPlugin", "Part",
-           "Task", "iter_task", "local_threads", "make_tasks", "render_config", "render_task"]
+           "Task", "iter_task", "local_threads", "make_tasks", "probe_scheduler", "render_config",
+           "render_task"]
 
 log = logging.getLogger(__name__)
 
@@ -335,6 +336,59 @@ class FxgenWorkerPlugin(_WorkerPlugin):
         use_variant(self.variant or "auto")
 
 
+#: The most bytes a Dask scheduler's opening handshake may announce (it is a few hundred).
+HANDSHAKE_MAX_BYTES = 1 << 20
+
+
+def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """:class:`InputError` unless something at ``tcp://HOST:PORT`` opens as a Dask scheduler
+    does, within ``timeout`` seconds: on a new connection it sends its handshake first, a
+    message framed by its length as an 8-byte little-endian count (distributed's TCP comm).
+    Dask's client waits for ever on a server that sends nothing (a web server waiting for its
+    request), and reads a text banner's first bytes as a length of exabytes; this check
+    refuses both. Other schemes (tls, ws, inproc) are left to the client."""
+    import socket
+    import struct
+    import time as _time
+
+    scheme, _, rest = address.partition("://")
+    if scheme != "tcp":
+        return
+    host, _, port = rest.rstrip("/").rpartition(":")
+    if not host:
+        host, port = rest.rstrip("/"), "8786"
+    deadline = _time.monotonic() + timeout
+
+    def receive(sock, n: int) -> bytes:
+        data = b""
+        while len(data) < n:
+            left = deadline - _time.monotonic()
+            if left <= 0:
+                raise TimeoutError
+            sock.settimeout(left)
+            chunk = sock.recv(n - len(data))
+            if not chunk:
+                raise ConnectionError("the server closed the connection")
+            data += chunk
+        return data
+
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout) as sock:
+            (size,) = struct.unpack("<Q", receive(sock, 8))
+            if not 0 < size <= HANDSHAKE_MAX_BYTES:
+                raise ValueError(f"its first bytes announce a message of {size} bytes")
+            receive(sock, size)
+    except TimeoutError:
+        raise InputError(f"--scheduler {address}: the server there sent no Dask handshake within "
+                         f"{timeout:g} s (expected a Dask scheduler, e.g. from `dask scheduler`)") from None
+    except ValueError as err:
+        raise InputError(f"--scheduler {address}: the server there does not speak Dask's "
+                         f"protocol ({err})") from None
+    except OSError as err:
+        raise InputError(f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s "
+                         f"({err})") from None
+
+
 class DaskPool:
     """Tasks on Dask distributed: a local cluster of ``workers`` processes, or the running
     cluster at ``scheduler``."""
@@ -352,11 +406,15 @@ class DaskPool:
             if not ADDRESS.match(scheduler):
                 raise InputError(f"--scheduler {scheduler!r}: expected a Dask scheduler address "
                                  "such as tcp://HOST:8786")
+            probe_scheduler(scheduler)
             try:
                 self.client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
             except (OSError, TimeoutError) as err:
                 raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered within "
                                  f"{CONNECT_TIMEOUT_S} s ({err})") from None
+            except Exception as err:  # what a peer that is not Dask makes the client raise
+                raise InputError(f"--scheduler {scheduler}: the server there does not speak "
+                                 f"Dask's protocol ({type(err).__name__}: {err})") from None
             per_host: dict = {}
             for addr in self.client.scheduler_info(n_workers=-1)["workers"]:
                 host = addr.rsplit(":", 1)[0]

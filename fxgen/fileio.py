@@ -11,14 +11,17 @@ New files get mode ``0o666 & ~umask`` (``0o644`` under the usual umask 022), as 
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
+import logging
 import os
+import sys
 import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["STAGING_PREFIX", "atomic_path", "file_mode", "file_sha256", "remove_stale_staging",
+__all__ = ["STAGING_PREFIX", "atomic_path", "native_output_captured", "file_mode", "file_sha256", "remove_stale_staging",
            "staged_dir"]
 
 #: Name prefix of staging folders (followed by the writing process's id).
@@ -132,3 +135,40 @@ def file_sha256(path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+@contextmanager
+def native_output_captured(log: logging.Logger | None = None):
+    """Run the block with the process's standard output and error (file descriptors 1 and 2)
+    sent to a temporary file, and what native code printed there logged at DEBUG level to
+    ``log`` instead: a library's C++ warnings (OpenEXR's binding prints one on *stdout* for a
+    truncated file) never reach the user's terminal, nor a ``--json`` report on stdout.
+
+    The descriptors are the whole process's: keep the block short (one file read)."""
+    log = log or logging.getLogger(__name__)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (AttributeError, ValueError, OSError):
+            pass
+    try:
+        saved = (os.dup(1), os.dup(2))
+    except OSError:  # no such descriptors (an embedded interpreter): nothing to keep clean
+        yield
+        return
+    libc = ctypes.CDLL(None)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 1)
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            libc.fflush(None)  # C stdio's buffers (C++ streams share them) into the file
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            tmp.seek(0)
+            text = tmp.read().decode("utf-8", "replace").strip()
+            if text:
+                log.debug("native library output: %s", text)

@@ -124,7 +124,7 @@ class FrameSource:
                         "is skipped, their wrinkles are kept", face.source,
                         ", ".join(b.name for b in self.blendshapes))
             self.blendshapes = ()
-        self.tracks = {b.name: read_arkit_track(b.track, b.track_fps)
+        self.tracks = {b.name: read_arkit_track(b.track, b.track_fps, b.track_subframe)
                        for b in self.blendshapes if b.track is not None}
         self.deformer: Deformer | None = None
         self._layers_key = None

@@ -135,7 +135,9 @@ def read_exr(path: Path) -> tuple[dict[str, np.ndarray], dict]:
     """Read an EXR's channels (name -> (h, w) float32) and header."""
     import OpenEXR
 
-    with OpenEXR.File(str(path), separate_channels=True) as f:
+    from fxgen.fileio import native_output_captured
+
+    with native_output_captured(), OpenEXR.File(str(path), separate_channels=True) as f:
         part = f.parts[0]
         chans = {name: np.array(ch.pixels) for name, ch in part.channels.items()}
         return chans, dict(part.header)

@@ -31,6 +31,7 @@ from outputs import images
 __all__ = [
     "WrittenImage",
     "check_output_folder",
+    "check_writable",
     "csv_text",
     "image_stem",
     "variance_name",
@@ -52,11 +53,18 @@ def check_output_folder(path, *, what: str = "output folder") -> Path:
         probe_at = probe_at.parent
     if not probe_at.is_dir():
         raise InputError(f"{what} {path}: {probe_at} is a file, so the folder cannot be made")
-    try:
-        os.rmdir(tempfile.mkdtemp(prefix=".fxgen-probe-", dir=probe_at))
-    except OSError as err:
-        raise InputError(f"{what} {path}: cannot write in {probe_at} ({err.strerror})") from None
+    check_writable(probe_at, what=f"{what} {path}")
     return path
+
+
+def check_writable(folder, *, what: str) -> None:
+    """:class:`InputError` (``"<what>: cannot write in <folder> (...)"``) unless this process can
+    create and remove an entry in the existing ``folder`` (a probe folder: permissions, a
+    read-only mount and immutable flags all show)."""
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".fxgen-probe-", dir=folder))
+    except OSError as err:
+        raise InputError(f"{what}: cannot write in {folder} ({err.strerror})") from None
 
 
 def image_stem(label: str, image_id: str) -> str:

@@ -43,7 +43,7 @@ from outputs.exports import (
     viewing_of,
     write_exports,
 )
-from outputs.results import check_output_folder, csv_text, write_json, write_text
+from outputs.results import check_output_folder, check_writable, csv_text, write_json, write_text
 
 __all__ = ["StudyFolder"]
 
@@ -90,6 +90,12 @@ class StudyFolder:
         # ids this one does not use: its files are replaced too.
         earlier = owner is not None and not (self.state / "study.json").is_file()
         self._replace = (replace and owner is not None and owner != study) or earlier
+        # A resumed study writes into the folders it made before: each must be writable now,
+        # or the run would render for nothing and fail at its first write.
+        for sub in (self.stimuli, self.path / CLIPS_DIR, self.path / "exports", self.state,
+                    self.records):
+            if sub.is_dir():
+                check_writable(sub, what=f"{what} {self.path}")
 
     def owner(self) -> str | None:
         """The name of the study that owns the folder (its marker, or the manifest an earlier

@@ -238,8 +238,10 @@ def read_image(path, *, what: str = "image") -> ImageData:
 def _read_exr(path: Path, what: str) -> ImageData:
     import OpenEXR
 
+    from fxgen.fileio import native_output_captured
+
     try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
+        with native_output_captured(), OpenEXR.File(str(path), separate_channels=True) as f:
             parts = f.parts
             if not parts:
                 raise ValueError("no image data (truncated or corrupt)")

@@ -43,6 +43,51 @@ PLUGIN_TAGS: dict[str, str] = {
 }
 
 
+class XmlDefault:
+    """A property written as a reference to a parameter with a default, ``value="$name"``, with
+    ``<default name="name" value="..."/>`` at the top of the scene: ``mitsuba -D name=...``
+    then sets it (Mitsuba's own example scenes declare ``spp``, ``resx`` and ``resy`` so)."""
+
+    def __init__(self, name: str, value: int):
+        self.name, self.value = name, int(value)
+
+
+#: Scene properties exported as parameters: (path of dicts in the scene, parameter name).
+XML_DEFAULTS = ((("sensor", "sampler", "sample_count"), "spp"),
+                (("sensor", "film", "width"), "resx"),
+                (("sensor", "film", "height"), "resy"),
+                (("sensor", "sampler", "seed"), "seed"))
+
+
+def with_xml_defaults(scene: dict) -> dict:
+    """``scene`` with each property of :data:`XML_DEFAULTS` it has made an :class:`XmlDefault`
+    (a copy: the dicts on the way are copied, nothing else)."""
+    scene = dict(scene)
+    for path, name in XML_DEFAULTS:
+        node = scene
+        for key in path[:-1]:
+            child = node.get(key)
+            if not isinstance(child, dict):
+                break
+            child = dict(child)
+            node[key] = child
+            node = child
+        else:
+            if isinstance(node.get(path[-1]), (int, np.integer)):
+                node[path[-1]] = XmlDefault(name, node[path[-1]])
+    return scene
+
+
+def _defaults(d, found: dict) -> dict:
+    """Every :class:`XmlDefault` under ``d``: name -> value."""
+    for v in (d.values() if isinstance(d, dict) else ()):
+        if isinstance(v, XmlDefault):
+            found[v.name] = v.value
+        elif isinstance(v, dict):
+            _defaults(v, found)
+    return found
+
+
 def _num(v: float) -> str:
     return repr(float(v))
 
@@ -74,6 +119,8 @@ def _element(name: str | None, value, indent: str, *, top: bool = False) -> list
             lines += _element(key, sub, indent + "    ", top=(tag == "scene"))
         lines.append(f"{indent}</{tag}>")
         return lines
+    if isinstance(value, XmlDefault):
+        return [f"{indent}<integer{attr} value=\"${value.name}\"/>"]
     if hasattr(value, "matrix"):
         return [f"{indent}<transform{attr}>", f'{indent}    <matrix value="{_matrix(value)}"/>',
                 f"{indent}</transform>"]
@@ -92,10 +139,15 @@ def dict_to_xml(scene: dict) -> str:
     """A Mitsuba 3 XML document for a scene dict in the ``mi.load_dict`` convention.
 
     Meshes must already be file shapes (``ply``): live ``mi.Mesh`` objects have no XML form.
+    Each :class:`XmlDefault` property is written as ``$name`` with its ``<default>`` first.
     """
     if scene.get("type") != "scene":
         raise ValueError("expected a dict of type 'scene'")
-    return '<?xml version="1.0" encoding="utf-8"?>\n' + "\n".join(_element(None, scene, "")) + "\n"
+    lines = _element(None, scene, "")
+    defaults = [f"    <default name={quoteattr(k)} value=\"{v}\"/>"
+                for k, v in _defaults(scene, {}).items()]
+    lines[1:1] = defaults
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + "\n".join(lines) + "\n"
 
 
 def scene_files(scene: dict, shape_specs, hair=()) -> tuple[dict[str, bytes], dict[str, str]]:
@@ -145,7 +197,7 @@ sclera and cornea mask) ``textures/<key>_<property path>.exr``. Returns ``({rela
         rel = f"curves/{spec.key}.txt"
         files[rel] = curve_file_text(spec.counts, spec.control_points).encode("ascii")
         scene[spec.key] = {"type": "bsplinecurve", "filename": rel, "bsdf": spec.bsdf}
-    files["scene.xml"] = dict_to_xml(scene).encode("utf-8")
+    files["scene.xml"] = dict_to_xml(with_xml_defaults(scene)).encode("utf-8")
     return files, copies
 
 
@@ -188,11 +240,20 @@ def mitsuba_cli() -> list[str]:
 
 
 def render_with_cli(xml: Path, out_exr: Path, *, variant: str, spp: int | None = None,
-                    seed: int | None = None, threads: int | None = None, timeout: float = 600) -> float:
-    """Render ``xml`` with the ``mitsuba`` command line to ``out_exr``; the seconds it took."""
+                    seed: int | None = None, resolution: tuple[int, int] | None = None,
+                    threads: int | None = None, timeout: float = 600) -> float:
+    """Render ``xml`` with the ``mitsuba`` command line to ``out_exr``; the seconds it took.
+    ``spp``, ``seed`` and ``resolution`` (width, height) override the scene's own through its
+    parameters (``-D spp=...``, :data:`XML_DEFAULTS`)."""
     import time
 
     cmd = [*mitsuba_cli(), "-m", variant, "-o", str(out_exr)]
+    given = {"spp": spp, "seed": seed}
+    if resolution is not None:
+        given.update(resx=resolution[0], resy=resolution[1])
+    for name, value in given.items():
+        if value is not None:
+            cmd += ["-D", f"{name}={int(value)}"]
     if threads:
         cmd += ["-t", str(threads)]
     cmd.append(str(xml))

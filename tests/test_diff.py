@@ -9,6 +9,7 @@ manifests, so they have the real layout without a render.
 import csv
 import json
 import math
+import os
 import shutil
 import subprocess
 
@@ -343,7 +344,10 @@ def test11_html_report_renders_in_headless_chromium(tmp_path, capsys):
     row's status badge in its colour."""
     browser = _chromium()
     if browser is None:
-        pytest.skip("no Chromium to render the report in (apt-get install -y chromium)")
+        why = "no Chromium to render the report in (apt-get install -y chromium)"
+        if os.environ.get("FXGEN_REQUIRE_CHROMIUM"):  # CI installs it: its absence is a failure
+            pytest.fail(why)
+        pytest.skip(why)
     import imageio.v3 as iio
 
     ok, warm, hot = _rgba(13), _rgba(14), _rgba(15)
@@ -372,3 +376,20 @@ def test11_html_report_renders_in_headless_chromium(tmp_path, capsys):
         assert rgb in colours, f"no {name} badge in the screenshot"
     assert len(colours) > 200  # the pictures loaded: not just text and badges
     shutil.copy(shot, out / "screenshot.png")  # for a person to look at
+
+
+def test12_a_truncated_exr_gives_valid_json_and_one_line_from_the_command(tmp_path):
+    """OpenEXR's binding prints a warning on the process's stdout for a truncated file, and its
+    C++ library lines on stderr: none of that reaches the user (a child process, so that file
+    descriptors 1 and 2 are what is checked, not Python's streams)."""
+    import sys
+
+    a = _exr(tmp_path / "a.exr", np.random.default_rng(0).random((64, 64, 3)))
+    data = (tmp_path / "a.exr").read_bytes()
+    (tmp_path / "cut.exr").write_bytes(data[: len(data) * 2 // 3])
+    done = subprocess.run([sys.executable, "-m", "cli", "diff", a, str(tmp_path / "cut.exr"),
+                           "--json"], capture_output=True, text=True)
+    assert done.returncode == 4
+    doc = json.loads(done.stdout)
+    assert doc["status"] == "error" and "cut.exr: cannot be read as OpenEXR" in doc["error"]
+    assert done.stderr.count("\n") == 1 and done.stderr.startswith("error: test ")

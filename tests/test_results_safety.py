@@ -94,6 +94,34 @@ def test02_the_output_place_is_checked_before_anything_else(files, tmp_path, cap
     assert blocker.read_text() == "in the way"
 
 
+def test02b_a_resumed_study_whose_stimuli_folder_is_read_only_is_refused_first(
+        files, tmp_path, capsys, monkeypatch):
+    """A resumed study writes into the folders it made before; one it cannot write in (a
+    read-only mount, or permissions taken away: simulated here, since root writes anywhere) is
+    named before anything renders."""
+    import tempfile
+
+    import outputs.results
+
+    out = tmp_path / "resumed"
+    (out / ".fxgen" / "records").mkdir(parents=True)
+    (out / ".fxgen" / "study.json").write_text('{"study": "resume"}')
+    (out / "stimuli").mkdir()
+    real = tempfile.mkdtemp
+
+    def mkdtemp(*args, dir=None, **kw):
+        if dir is not None and Path(dir) == out / "stimuli":
+            raise PermissionError(13, "Permission denied")
+        return real(*args, dir=dir, **kw)
+
+    monkeypatch.setattr(outputs.results.tempfile, "mkdtemp", mkdtemp)
+    assert main(["study", str(files / "study.toml"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot write in {out / 'stimuli'} (Permission denied)" in err and err.count("\n") == 1
+    assert sorted(p.name for p in out.iterdir()) == [".fxgen", "stimuli"]
+    assert not any((out / "stimuli").iterdir())
+
+
 def _records(folder: Path) -> list[Path]:
     """The finished stimuli's records (not a record's temporary file while it is written)."""
     return [p for p in (folder / ".fxgen" / "records").glob("*.json") if not p.name.startswith(".")]
@@ -179,9 +207,14 @@ def test06_limits_are_checked_before_anything_renders(files, tmp_path, capsys, a
     ("[lights]\nenvironment = { kind = 'envmap', filename = 'fake.exr' }\n",
      "fake.exr is not an OpenEXR or Radiance HDR image"),
     ("expressions = ['huge.toml']\n", "huge.toml: key 'layers.0.amplitude_mm': Input should be less than or equal to 10"),
+    # a valid OpenEXR header with half its pixels cut off: decoded whole before anything is built
+    ("[lights]\nenvironment = { kind = 'envmap', filename = 'cut.exr' }\n",
+     "key 'lights.environment.filename': {tmp}/cut.exr does not decode as an image"),
 ])
 def test07_bad_values_in_a_spec_name_the_key(files, tmp_path, capsys, body, words):
     (tmp_path / "fake.exr").write_bytes((ROOT / "docs" / "images" / "preview.png").read_bytes())
+    whole = (ROOT / "scenes" / "lights" / "softboxes.exr").read_bytes()
+    (tmp_path / "cut.exr").write_bytes(whole[:len(whole) // 2])
     (tmp_path / "huge.toml").write_text(
         '[[layers]]\nname = "w"\namplitude_mm = 1e9\nx_scale_mm = 4.0\n'
         'region = { center = "nose_tip", extents_mm = [12.0, 10.0] }\n'
@@ -189,7 +222,8 @@ def test07_bad_values_in_a_spec_name_the_key(files, tmp_path, capsys, body, word
     spec = tmp_path / "s.toml"
     spec.write_text(body)
     assert main(["render", str(spec), "--out", str(tmp_path / "o")]) == 2
-    assert words in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert words.format(tmp=tmp_path) in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
 
 
@@ -207,3 +241,24 @@ def test08_bad_command_line_values(files, tmp_path, capsys):
         assert main(cmd) == 2, cmd
         assert words in capsys.readouterr().err, cmd
         assert not (tmp_path / "o").exists()
+
+
+def test09_frames_beyond_the_cap_are_refused_by_animate_like_mesh(files, tmp_path, capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["animate", str(files / "stim.toml"), "--frames", "1000000000",
+              "--out", str(tmp_path / "o")])
+    assert done.value.code == 2
+    assert "--frames: 1000000000 frames is more than MAX_FRAMES=2000" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test10_what_the_user_typed_is_printed_as_typed_never_as_markup(tmp_path, capsys):
+    """Rich would turn ``[red]`` into a colour and ``:smile:`` into an emoji: a message must
+    quote a file name or a value exactly."""
+    name = tmp_path / "[red]x:smile:.obj"
+    assert main(["preview", "--face", str(name), "--landmarks", str(tmp_path / "l.json"),
+                 "--out", str(tmp_path / "o")]) == 2
+    assert str(name) in capsys.readouterr().err
+    assert main(["mesh", "--expression", "crying", "--times", "0:abc:1",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "times '0:abc:1': stop 'abc' is not a number" in capsys.readouterr().err

@@ -39,12 +39,13 @@ Unknown keys are errors; every error names the file and the key.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal, Sequence
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_serializer, model_validator
 
 from fxgen.errors import InputError
 from fxgen.spec._base import (
@@ -76,6 +77,8 @@ __all__ = [
     "read_arkit_track",
     "smootherstep",
 ]
+
+log = logging.getLogger(__name__)
 
 #: Side codes of mirrored layers: the subject's left (as described) and right (mirrored).
 SIDES: tuple[str, ...] = ("l", "r")
@@ -215,20 +218,65 @@ class ArkitTrack:
         return {k: v[j - 1] + a * (v[j] - v[j - 1]) for k, v in self.weights.items()}
 
 
-def _timecode_seconds(text: str, fps: float) -> float:
-    """``HH:MM:SS:FF`` or ``HH:MM:SS:FF.fff`` (frames, with a fraction) at ``fps``."""
+#: How the part after the dot of a ``HH:MM:SS:FF.xxx`` timecode is read
+#: (:func:`read_arkit_track`): ``frames``, a fraction of a frame (SMPTE sub-frames, as Unreal's
+#: Live Link writes ``FF.fff``), or ``milliseconds``, the milliseconds of the second (``FF`` is
+#: then only the frame the milliseconds fall in).
+TIMECODE_SUBFRAMES = ("frames", "milliseconds")
+
+
+def _timecode_parts(text: str) -> tuple[int, int, int, int, str]:
+    """``(hh, mm, ss, ff, digits after the dot or "")`` of ``HH:MM:SS:FF[.xxx]``."""
     hh, mm, ss, ff = text.strip().split(":")
-    return int(hh) * 3600 + int(mm) * 60 + int(ss) + float(ff) / fps
+    frame, _, sub = ff.partition(".")
+    if sub and not sub.isdigit():
+        raise ValueError(text)
+    return int(hh), int(mm), int(ss), int(frame), sub
 
 
-def read_arkit_track(path, fps: float | None = None) -> ArkitTrack:
+def _timecode_seconds(text: str, fps: float, subframe: str = "frames") -> float:
+    """Seconds of ``HH:MM:SS:FF`` or ``HH:MM:SS:FF.xxx`` at ``fps``: ``(FF + 0.xxx) / fps``
+    past the second where ``subframe`` is ``frames``; ``xxx`` milliseconds past the second where
+    it is ``milliseconds`` (and the timecode has them)."""
+    hh, mm, ss, ff, sub = _timecode_parts(text)
+    whole = hh * 3600 + mm * 60 + ss
+    if subframe == "milliseconds" and sub:
+        return whole + int(sub) / 1000.0
+    return whole + (ff + (int(sub) / 10 ** len(sub) if sub else 0.0)) / fps
+
+
+_WARNED_MILLISECONDS: set[str] = set()
+
+
+def _subframes_look_like_milliseconds(stamps, fps: float) -> bool:
+    """Whether a track's sub-frame parts read as milliseconds of the second: in most rows (90 %)
+    the milliseconds fall inside the frame ``FF`` names, which fractions of a frame would do only
+    by chance (about one row in ``fps``)."""
+    hits = n = 0
+    for hh, mm, ss, ff, sub in stamps:
+        if not sub:
+            continue
+        n += 1
+        ms = int(sub) / 1000.0
+        hits += ff / fps - 1e-6 <= ms < (ff + 1) / fps + 1e-6
+    return n >= 4 and hits >= 0.9 * n
+
+
+def read_arkit_track(path, fps: float | None = None, subframe: str = "frames") -> ArkitTrack:
     """Read an ARKit blendshape track: a CSV with a header row naming ARKit's blendshapes
     (``eyeBlinkLeft`` or ``EyeBlinkLeft``, as face-capture apps export them; other columns such
     as ``BlendShapeCount`` or head angles are ignored) and one row per frame.
 
     Time comes from a ``time`` column (seconds), else from a ``Timecode`` column
-    (``HH:MM:SS:FF[.fff]``, needs ``fps``), else from the row number at ``fps``; times are made
+    (``HH:MM:SS:FF[.xxx]``, needs ``fps``), else from the row number at ``fps``; times are made
     to start at 0. Weights must lie in [0, 1].
+
+    A timecode's part after the dot is read by ``subframe`` (:data:`TIMECODE_SUBFRAMES`): as a
+    fraction of frame ``FF`` (``frames``, the default: ``HH:MM:SS + (FF + 0.xxx) / fps``) or as
+    the milliseconds of the second (``milliseconds``: ``HH:MM:SS + xxx / 1000``). Writers
+    differ; where the file is read as fractions but its values look like milliseconds (in
+    nearly every row they fall inside the frame ``FF`` names), a warning says so and names the
+    option.
 
     Raises
     ------
@@ -255,7 +303,11 @@ def read_arkit_track(path, fps: float | None = None) -> ArkitTrack:
     lower = [h.lower() for h in header]
     if fps is not None and not (math.isfinite(fps) and fps > 0):
         raise InputError(f"ARKit track {where!r}: track_fps must be a positive number, got {fps!r}")
+    if subframe not in TIMECODE_SUBFRAMES:
+        raise InputError(f"ARKit track {where!r}: track_subframe must be one of "
+                         f"{', '.join(TIMECODE_SUBFRAMES)}, got {subframe!r}")
     times: list[float] = []
+    stamps: list[tuple] = []
     values: dict[int, list[float]] = {i: [] for i in columns}
     for r, row in enumerate(rows[1:], start=2):
         if not any(cell.strip() for cell in row):
@@ -270,12 +322,17 @@ def read_arkit_track(path, fps: float | None = None) -> ArkitTrack:
             if "time" in lower:
                 t = float(row[lower.index("time")])
             elif "timecode" in lower:
-                t = _timecode_seconds(row[lower.index("timecode")], fps)
+                stamps.append(_timecode_parts(row[lower.index("timecode")]))
+                t = _timecode_seconds(row[lower.index("timecode")], fps, subframe)
             else:
                 t = len(times) / fps
         except ValueError:
-            raise InputError(f"ARKit track {where!r}: row {r}: bad time "
-                             f"{row[lower.index('time') if 'time' in lower else 0]!r}") from None
+            column = ("time" if "time" in lower else "timecode" if "timecode" in lower
+                      else None)
+            cell = row[lower.index(column)] if column else ""
+            expected = (" (expected seconds)" if column == "time"
+                        else " (expected HH:MM:SS:FF or HH:MM:SS:FF.xxx)" if column else "")
+            raise InputError(f"ARKit track {where!r}: row {r}: bad time {cell!r}{expected}") from None
         if not math.isfinite(t) or (times and t <= times[-1]):
             raise InputError(f"ARKit track {where!r}: row {r}: time {t!r} does not increase")
         times.append(t)
@@ -290,6 +347,13 @@ def read_arkit_track(path, fps: float | None = None) -> ArkitTrack:
             values[i].append(v)
     if not times:
         raise InputError(f"ARKit track {where!r}: expected at least one frame")
+    if (subframe == "frames" and _subframes_look_like_milliseconds(stamps, fps)
+            and where not in _WARNED_MILLISECONDS):
+        _WARNED_MILLISECONDS.add(where)  # once per file and process: it is read more than once
+        log.warning("ARKit track %r: its timecodes' parts after the dot look like milliseconds "
+                    "of the second, not fractions of a frame (read as fractions, each sample is "
+                    "off by up to a frame); if the app wrote milliseconds, set track_subframe = "
+                    "\"milliseconds\"", where)
     t0 = times[0]
     weights: dict[str, tuple[float, ...]] = {}
     for i, names in columns.items():
@@ -529,6 +593,9 @@ class BlendshapeLayer(Model):
         preset's folder.
     track_fps : float or None
         The track's frame rate, where its time comes from a Timecode or the row number.
+    track_subframe : str
+        How a Timecode's part after the dot is read: ``frames`` (a fraction of a frame, the
+        default) or ``milliseconds`` (of the second); see :func:`read_arkit_track`.
     track_sha256 : str or None
         The track file's checksum (set when it is loaded; part of the stimulus id).
     scale : float
@@ -540,6 +607,7 @@ class BlendshapeLayer(Model):
     schedule: Schedule = Field(default_factory=Schedule)
     track: str | None = None
     track_fps: Number | None = Field(default=None, gt=0.0)
+    track_subframe: Literal["frames", "milliseconds"] = "frames"
     track_sha256: str | None = None
     scale: Number = Field(1.0, ge=0.0, le=MAX_INTENSITY)
 
@@ -547,6 +615,14 @@ class BlendshapeLayer(Model):
     @classmethod
     def _weights(cls, v: dict) -> dict:
         return _check_weights(v)
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        # The default reading is left out, so that adding the setting changed no stimulus id.
+        data = handler(self)
+        if self.track_subframe == "frames":
+            data.pop("track_subframe", None)
+        return data
 
     @model_validator(mode="after")
     def _something(self) -> "BlendshapeLayer":
@@ -668,7 +744,7 @@ def _track(layer: BlendshapeLayer, i: int, path: Path) -> BlendshapeLayer:
         raise InputError(f"{path}: key 'blendshapes.{i}.track': no such file {str(track)!r} "
                          "(expected an ARKit weight track, CSV)")
     try:
-        read_arkit_track(track, layer.track_fps)
+        read_arkit_track(track, layer.track_fps, layer.track_subframe)
     except InputError as err:
         raise InputError(f"{path}: key 'blendshapes.{i}.track': {err}") from None
     return layer.model_copy(update={"track": str(track), "track_sha256": file_sha256(track)})

@@ -224,6 +224,7 @@ def test12_presets_are_movement_plus_wrinkles_within_the_shapes():
     assert {"AU9", "AU15", "AU16"} <= units["disgust"]
 
 
+@pytest.mark.slow
 def test13_expressions_move_the_face_where_their_units_say(head3):
     L = head3.landmark
     V = head3.skin.vertices
@@ -357,3 +358,43 @@ def test17_faces_without_blendshapes_keep_the_wrinkles(sphere_face, caplog):
     assert "has no blendshapes" in caplog.text and "smile_movement" in caplog.text
     moved = src.face_at(1.0)
     assert not np.array_equal(moved.skin.vertices, sphere_face.skin.vertices)
+
+
+def _timecode_track(tmp_path, stamps, name="tc.csv"):
+    p = tmp_path / name
+    p.write_text("Timecode,JawOpen\n" + "".join(f"{s},0.5\n" for s in stamps))
+    return p
+
+
+def test18_timecode_subframes_are_read_by_a_stated_rule(tmp_path, caplog):
+    # Fractions of a frame (the default): 00:00:01:30.500 at 60 fps is 1 + 30.5 / 60 s.
+    fractions = ["00:00:01:00.000", "00:00:01:30.500", "00:00:01:45.250", "00:00:02:00.900",
+                 "00:00:02:10.100"]
+    p = _timecode_track(tmp_path, fractions)
+    t = read_arkit_track(p, fps=60).times
+    assert t == pytest.approx([0.0, 30.5 / 60, 45.25 / 60, 1.0 + 0.9 / 60, 1.0 + 10.1 / 60])
+    assert "look like milliseconds" not in caplog.text
+    # Milliseconds of the second (the option): the part after the dot is the time past the second.
+    ms = ["00:00:01:00.000", "00:00:01:06.105", "00:00:01:12.210", "00:00:01:18.316",
+          "00:00:01:25.421", "00:00:01:31.526"]
+    p = _timecode_track(tmp_path, ms, "ms.csv")
+    t = read_arkit_track(p, fps=60, subframe="milliseconds").times
+    assert t == pytest.approx([0.0, 0.105, 0.210, 0.316, 0.421, 0.526])
+    assert "look like milliseconds" not in caplog.text
+    # The same file read as fractions: a warning names the option; each sample is off by < 1 frame.
+    late = read_arkit_track(p, fps=60).times
+    assert "look like milliseconds" in caplog.text and "track_subframe" in caplog.text
+    assert late[1] == pytest.approx(6.105 / 60) and 0 < abs(late[1] - 0.105) < 1 / 60
+    with pytest.raises(InputError, match="track_subframe must be one of frames, milliseconds"):
+        read_arkit_track(p, fps=60, subframe="ms")
+    with pytest.raises(InputError, match=r"row 2: bad time '00:00:01:0x.5' \(expected HH:MM:SS:FF"):
+        read_arkit_track(_timecode_track(tmp_path, ["00:00:01:0x.5"], "bad.csv"), fps=60)
+
+
+def test19_the_subframe_option_reaches_the_layer_without_changing_default_ids(tmp_path):
+    p = _timecode_track(tmp_path, ["00:00:01:00.000", "00:00:01:06.500"])
+    a = BlendshapeLayer(name="take", track=str(p), track_fps=60)
+    b = BlendshapeLayer(name="take", track=str(p), track_fps=60, track_subframe="milliseconds")
+    assert "track_subframe" not in a.model_dump() and b.model_dump()["track_subframe"] == "milliseconds"
+    with pytest.raises(ValueError, match="track_subframe"):
+        BlendshapeLayer(name="take", track=str(p), track_fps=60, track_subframe="seconds")

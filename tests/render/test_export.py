@@ -1,6 +1,7 @@
 """export-scene: Mitsuba XML + PLY that Mitsuba loads and its command line renders alike."""
 
 import numpy as np
+import pytest
 
 from _stand_ins import CLOSE_CAMERA, drop_in_front, egg, stimulus, write_mesh
 from cli.jobs import export_scene, render_stimulus
@@ -16,6 +17,7 @@ def _read_rgb(path):
         return np.stack([np.array(ch[c].pixels, np.float64) for c in "RGB"], -1)
 
 
+@pytest.mark.slow
 def test01_exported_scene_loads_and_renders_like_fxgen(tmp_path, variant):
     import mitsuba as mi
 
@@ -58,3 +60,20 @@ def test_tearpath_is_exported_as_path_with_a_warning(tmp_path, variant, caplog):
     text = xml.read_text()
     assert '<integrator type="path"' in text and "tearpath" not in text
     assert "tearpath" in caplog.text
+
+
+def test03_exported_xml_declares_spp_resolution_and_seed_as_defaults(tmp_path, variant):
+    """``mitsuba -D spp=4 -D resx=16 -D resy=12 scene.xml`` renders one file at any quality, as
+    Mitsuba's own example scenes do; without defines the scene renders as fxgen set it."""
+    face = egg(4)
+    stim = stimulus(face, camera=CLOSE_CAMERA, render={"resolution": [40, 32], "spp": 9,
+                                                       "integrator": "path", "seed": 7})
+    xml = export_scene(stim, tmp_path / "export", face=face)
+    text = xml.read_text()
+    for name, value in (("spp", 9), ("resx", 40), ("resy", 32), ("seed", 7)):
+        assert f'<default name="{name}" value="{value}"/>' in text
+        assert f'value="${name}"' in text
+    render_with_cli(xml, tmp_path / "small.exr", variant=variant, spp=4, resolution=(16, 12))
+    assert _read_rgb(tmp_path / "small.exr").shape == (12, 16, 3)
+    render_with_cli(xml, tmp_path / "own.exr", variant=variant)
+    assert _read_rgb(tmp_path / "own.exr").shape == (32, 40, 3)

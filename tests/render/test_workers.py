@@ -3,9 +3,11 @@ LocalCluster started here, a killed worker retried, a failing stimulus reported 
 go on, NaN samples dropped, bad addresses and worker counts refused before anything is
 written, and --dry-run."""
 
+import contextlib
 import hashlib
 import json
 import socket
+import threading
 import time
 
 import numpy as np
@@ -145,12 +147,50 @@ times = [0.0]
     assert not (tmp_path / "none").exists()
 
 
+@contextlib.contextmanager
+def _web_server():
+    import http.server
+
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.BaseHTTPRequestHandler)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        yield srv.server_address[1]
+    finally:
+        srv.shutdown()
+        srv.server_close()
+
+
+@contextlib.contextmanager
+def _banner_server():
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    sock.listen()
+    sock.settimeout(20)
+
+    def greet():
+        try:
+            conn, _ = sock.accept()
+            with conn:
+                conn.sendall(b"SSH-2.0-OpenSSH_9.2\r\n")
+                time.sleep(1.0)
+        except OSError:
+            pass
+
+    thread = threading.Thread(target=greet, daemon=True)
+    thread.start()
+    try:
+        yield sock.getsockname()[1]
+    finally:
+        sock.close()
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test05_bad_workers_and_addresses_are_refused_before_anything_is_written(tmp_path, capsys,
                                                                             variant):
     path = _study(tmp_path)
@@ -165,6 +205,16 @@ def test05_bad_workers_and_addresses_are_refused_before_anything_is_written(tmp_
     assert f"--scheduler {addr}: no Dask scheduler answered within 5 s" in err
     assert main(["study", str(path), "--out", str(out), "--scheduler", "localhost"]) == 2
     assert "expected a Dask scheduler address such as tcp://HOST:8786" in capsys.readouterr().err
+    # Something that is not a Dask scheduler: a web server (waits for a request) and a server
+    # that greets with a text banner (its bytes are no frame length): refused within seconds.
+    for serve, says in ((_web_server, "sent no Dask handshake within 5 s"),
+                        (_banner_server, "does not speak Dask's protocol")):
+        with serve() as port:
+            start = time.perf_counter()
+            addr = f"tcp://127.0.0.1:{port}"
+            assert main(["study", str(path), "--out", str(out), "--scheduler", addr]) == 2
+            assert time.perf_counter() - start < 15
+            assert f"--scheduler {addr}: the server there {says}" in capsys.readouterr().err
     assert main(["study", str(path), "--out", str(out), "--workers", "2", "--scheduler",
                  addr]) == 2
     assert "give one" in capsys.readouterr().err
