@@ -170,9 +170,46 @@ def use_variant(requested: str = "auto") -> VariantChoice:
 
     choice = choose_variant(requested)
     mi.set_variant(choice.variant)
+    if choice.variant.startswith("llvm"):
+        llvm_target_from_env()
     level = logging.WARNING if choice.variant.startswith("scalar") and requested == "auto" else logging.INFO
     log.log(level, "Mitsuba variant %s: %s", choice.variant, choice.reason)
     return choice
+
+
+#: ``CPU:FEATURES:WIDTH`` (e.g. ``haswell:+avx2,+fma,+f16c:8``): make drjit's LLVM backend
+#: compile for another CPU than this one (its instruction set and SIMD width), so that renders
+#: here take another machine's numerics. For testing that nothing depends on the bits of one
+#: machine (see the README's tests); the CPU must be able to run the code (a subset of its own).
+LLVM_TARGET_ENV = "FXGEN_LLVM_TARGET"
+
+
+@lru_cache(maxsize=1)
+def llvm_target_from_env() -> str | None:
+    """Apply :data:`LLVM_TARGET_ENV` once per process (after the LLVM backend started, before
+    a kernel is compiled); the target applied, or None. A malformed value is an
+    :class:`InputError` naming the variable."""
+    text = os.environ.get(LLVM_TARGET_ENV, "").strip()
+    if not text:
+        return None
+    parts = text.split(":")
+    if len(parts) != 3 or not parts[0] or not parts[2].isdigit() or int(parts[2]) not in (1, 4, 8, 16):
+        raise InputError(f"{LLVM_TARGET_ENV}={text!r}: expected CPU:FEATURES:WIDTH, e.g. "
+                         "'haswell:+avx2,+fma,+f16c:8' (width 4, 8 or 16)")
+    import ctypes
+
+    import drjit as dr
+
+    x = dr.arange(dr.llvm.Float, 4)  # the backend starts here, and keeps the target set after it
+    dr.eval(x)
+    lib = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+    set_target = lib._Z19jit_llvm_set_targetPKcS0_j  # jit_llvm_set_target(cpu, features, width)
+    set_target.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+    set_target.restype = None
+    set_target(parts[0].encode(), parts[1].encode(), int(parts[2]))
+    log.info("drjit's LLVM backend compiles for %s (%s), SIMD width %s (%s)", parts[0],
+                parts[1] or "no extra features", parts[2], LLVM_TARGET_ENV)
+    return text
 
 
 def versions() -> dict[str, str]:

@@ -1,13 +1,38 @@
 """What every test may use: an isolated face cache, the built-in head built once per run, and
 Mitsuba variants that skip cleanly where this machine lacks them.
 
-Marks: ``render`` (renders with Mitsuba, small images) and ``slow`` (several seconds; deselect
-with ``-m "not slow"`` for a quick run; CI runs everything).
+Two runs. ``python -m pytest -q`` is the fast run a developer makes while working (under two
+minutes on 2 cores): every module's tests on small inputs, without the tests marked ``slow``.
+``python -m pytest -q --full`` is the whole suite (the README's test command and CI's): every
+render, every example against its reference, the worker pools and Dask, Blender and Chromium
+where they are installed. Marks: ``render`` (renders with Mitsuba, small images) and ``slow``
+(seconds to minutes each: the full run only).
 """
 
 import os
 
 import pytest
+
+
+def pytest_addoption(parser):
+    parser.addoption("--full", action="store_true", default=False,
+                     help="run the whole suite, the tests marked slow included (the README's "
+                          "test command and CI); without it the fast run deselects them")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--full") or config.getoption("markexpr"):
+        return
+    slow = [item for item in items if item.get_closest_marker("slow")]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if not item.get_closest_marker("slow")]
+
+
+def pytest_report_header(config):
+    if config.getoption("--full"):
+        return "fxgen: the full suite (--full)"
+    return "fxgen: the fast run (tests marked slow deselected; --full runs them)"
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -47,6 +47,7 @@ def _imported_by(package: str) -> set[str]:
     return set(json.loads(out.stdout))
 
 
+@pytest.mark.slow
 def test03_fxgen_never_imports_the_renderer_and_the_spec_layer_no_geometry():
     """The layer rule at run time: every fxgen module imports neither render, outputs, cli,
     mitsuba nor drjit; the spec layer not even numpy; outputs never Mitsuba or render.

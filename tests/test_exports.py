@@ -274,8 +274,11 @@ def _chromium():
     for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
         if shutil.which(name):
             return shutil.which(name)
-    pytest.skip("no Chromium here (chromium / google-chrome on PATH): the pages' run from disk "
-                "is not checked")
+    why = ("no Chromium here (chromium / google-chrome on PATH): the pages' run from disk "
+           "is not checked")
+    if os.environ.get("FXGEN_REQUIRE_CHROMIUM"):  # CI installs it: its absence is a failure
+        pytest.fail(why)
+    pytest.skip(why)
 
 
 def _chromium_dom(cmd, env, timeout=30) -> str | None:

@@ -183,6 +183,7 @@ def test06_viewing_reaches_the_manifests_and_every_export(tmp_path):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test07_a_rendered_study_carries_each_image_s_size(tmp_path, variant):
     import trimesh
 

@@ -30,6 +30,7 @@ def _lengths(s: hair.Strands) -> np.ndarray:
     return np.add.reduceat(np.r_[seg, 0.0], s.offsets[:-1])
 
 
+@pytest.mark.slow
 def test01_groups_counts_and_sizes(strands):
     assert strands.groups == FAST
     assert np.isfinite(strands.points).all() and np.isfinite(strands.radius).all()
@@ -43,6 +44,7 @@ def test01_groups_counts_and_sizes(strands):
     assert brows.pigment[0][0] > 1.3  # darker than Mitsuba's default brown
 
 
+@pytest.mark.slow
 def test02_deterministic_by_seed(ict3):
     a = hair._build_layout(ict3, FAST, 7)
     b = hair._build_layout(ict3, FAST, 7)
@@ -116,6 +118,7 @@ def test08_rest_layout_is_memoised(ict3):
     assert hair.hair_layout(moved, FAST) is hair.hair_layout(ict3, FAST)
 
 
+@pytest.mark.slow
 def test09_only_the_scan_based_head_has_hair(head, ict3):
     from fxgen.errors import InputError
     from fxgen.face.appearance import brow_density

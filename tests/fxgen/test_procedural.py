@@ -19,6 +19,7 @@ def _edges(mesh):
     return counts
 
 
+@pytest.mark.slow
 def test_skin_is_closed_manifold_outward_single_piece(head):
     m = head.skin
     assert np.isfinite(m.vertices).all()

@@ -122,6 +122,7 @@ def test06_build_face_carries_redness(red_ict):
     assert appearance.redness_amounts(red_ict)["eyes"] == 0.8
 
 
+@pytest.mark.slow
 def test07_redness_reddens_where_it_should_and_nowhere_else(ict, red_ict):
     from render import materials
 

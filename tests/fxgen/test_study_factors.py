@@ -134,6 +134,7 @@ def test06_a_tear_key_no_tear_has_is_refused(tmp_path):
         resolve_study(path)
 
 
+@pytest.mark.slow
 def test07_cli_exit_2_and_nothing_written(tmp_path):
     path = _write(tmp_path, '[[vary]]\nname = "x"\nkey = "camra"\nlevels = [1]\n')
     out = tmp_path / "out"

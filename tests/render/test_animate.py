@@ -1,6 +1,7 @@
 """Animation: in-place updates equal rebuilt scenes, topology changes, flat memory, a GIF."""
 
 import numpy as np
+import pytest
 import trimesh
 
 from _stand_ins import CLOSE_CAMERA, drop, egg, stimulus
@@ -33,6 +34,7 @@ def _drop_stimulus(tmp_path, size, spp):
     return face, stim
 
 
+@pytest.mark.slow
 def test01_inplace_frames_equal_rebuilt_frames_and_memory_stays_flat(tmp_path, variant):
     import imageio.v3 as iio
 

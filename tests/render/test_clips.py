@@ -36,6 +36,7 @@ def _csv(path):
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test01_every_frame_is_a_pair_and_each_clip_is_two_videos_listed_once(clip_run):
     _, out, info = clip_run
     m = json.loads((out / "manifest.json").read_text())
@@ -117,6 +118,7 @@ def test04_exports_hold_video_trials_that_resolve_from_their_own_folder(clip_run
     assert gallery.count("<video") == 4 and "2 clip pairs" in gallery
 
 
+@pytest.mark.slow
 def test05_latin_lists_never_show_a_stimulus_with_and_without_its_tear(tmp_path, face,
                                                                         variant):
     """Two views (a [[vary]] camera factor) x two drops: the drops of a view share its
@@ -178,6 +180,7 @@ def test07_bad_clips_name_the_file_and_key_and_write_nothing(tmp_path, face, tim
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test08_a_clip_only_study_has_no_still_trials(tmp_path, face, variant):
     path = _clip_study(tmp_path, face, "[{ clip = [0.0, 0.1], fps = 10 }]",
                        '[design]\nlists = "all"\n')
@@ -188,6 +191,7 @@ def test08_a_clip_only_study_has_no_still_trials(tmp_path, face, variant):
     assert len(_csv(out / "exports" / "psychopy_movies_all.csv")) == 3
 
 
+@pytest.mark.slow
 def test09_with_matching_a_clip_has_one_exposure_its_first_without_frames(tmp_path, face,
                                                                           variant):
     """[matching]: every frame of a clip is shown at the exposure matched on its first

@@ -76,6 +76,7 @@ def _estimate(face, drop_file, emitters, spp):
 
 
 @pytest.mark.parametrize("emitters", ["contribution", "local"])
+@pytest.mark.slow
 def test02_weighted_sampling_agrees_with_uniform_in_the_mean(face, drop_file, variant, emitters):
     """The egg and its drop under the studio rig, 256 independent samples per pixel: the
     block means (8 x 8 pixels) of the two images differ by no more than their noise: a
@@ -101,6 +102,7 @@ def test02_weighted_sampling_agrees_with_uniform_in_the_mean(face, drop_file, va
 
 
 @pytest.mark.parametrize("emitters", ["contribution", "local"])
+@pytest.mark.slow
 def test03_pair_identical_outside_its_difference_mask(face, drop_file, tmp_path, variant,
                                                       emitters):
     from _stand_ins import read_pair

@@ -66,8 +66,8 @@ def test03_exported_xml_declares_spp_resolution_and_seed_as_defaults(tmp_path, v
     """``mitsuba -D spp=4 -D resx=16 -D resy=12 scene.xml`` renders one file at any quality, as
     Mitsuba's own example scenes do; without defines the scene renders as fxgen set it."""
     face = egg(4)
-    stim = stimulus(face, camera=CLOSE_CAMERA, render={"resolution": [40, 32], "spp": 9,
-                                                       "integrator": "path", "seed": 7})
+    stim = stimulus(face, camera=CLOSE_CAMERA, seed=7,
+                    render={"resolution": [40, 32], "spp": 9, "integrator": "path"})
     xml = export_scene(stim, tmp_path / "export", face=face)
     text = xml.read_text()
     for name, value in (("spp", 9), ("resx", 40), ("resy", 32), ("seed", 7)):

@@ -71,6 +71,7 @@ def ict3():
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test03_tiny_render_shows_dark_opaque_brows(variant, ict3):
     from fxgen.face.ict import ict_head
     from tests.render._stand_ins import render_frame, stimulus
@@ -98,6 +99,7 @@ def test03_tiny_render_shows_dark_opaque_brows(variant, ict3):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test04_export_writes_curve_files(variant, ict3):
     from fxgen.face.ict import ict_head
     from render.export import scene_files

@@ -21,6 +21,7 @@ def pair(variant, tmp_path_factory):
     return stim, result
 
 
+@pytest.mark.slow
 def test01_the_half_away_from_the_tear_is_bit_identical(pair):
     stim, result = pair
     img_w, img_o, w, o, hw, ho = read_pair(result)
@@ -38,6 +39,7 @@ def test01_the_half_away_from_the_tear_is_bit_identical(pair):
     assert np.isfinite(img_w).all() and np.isfinite(img_o).all()
 
 
+@pytest.mark.slow
 def test02_intensity_zero_renders_the_neutral_face(variant, tmp_path):
     base = dict(face={"seed": 3}, times=(1.0,), render=TINY, seed=5)
     zero = resolve(StimulusSpec(expressions=({"preset": "smile", "intensity": 0.0},), **base))
@@ -51,6 +53,7 @@ def test02_intensity_zero_renders_the_neutral_face(variant, tmp_path):
     assert all(np.array_equal(ia[c], ib[c]) for c in "RGBA")
 
 
+@pytest.mark.slow
 def test03_animation_moves_the_parts_in_place(variant):
     import mitsuba as mi
 

@@ -77,6 +77,7 @@ def _drops_stimulus(tmp_path, face, spp, res=48, **extra):
 
 
 @pytest.mark.parametrize("spp", [1, 4, 9, 36])
+@pytest.mark.slow
 def test02_mask_depth_and_normals_from_the_render_equal_the_second_pass(tmp_path, variant, spp):
     """``primaryaov`` traces the mask's cells in the render (each sample 16 / spp of them, or
     one cell in some samples); the mask, depth and normals are the separate pass's to the bit,
@@ -119,6 +120,7 @@ def test02_mask_depth_and_normals_from_the_render_equal_the_second_pass(tmp_path
         assert np.array_equal(img.pixels[same], plain[same])
 
 
+@pytest.mark.slow
 def test03_pixels_two_threads_add_up_are_settled(tmp_path, variant):
     """At 96 x 96 and 9 spp the render kernel runs in blocks of 16384 lanes, and 5 block
     boundaries fall inside a pixel's samples: those pixels are the fixed-order mean of their
@@ -177,6 +179,7 @@ def test04_block_layout_follows_drjits_launch():
     assert straddling(64, 64, 16).pixels.size == 0 or np.all(straddling(64, 64, 16).pixels < 0)
 
 
+@pytest.mark.slow
 def test05_a_tear_moved_far_out_under_an_environment_light_matches_a_fresh_load(tmp_path, variant):
     """The scene's bounds grow with the drop (an environment light's shadow rays depend on
     them): the in-place image still equals the fresh one."""
@@ -203,6 +206,7 @@ def test05_a_tear_moved_far_out_under_an_environment_light_matches_a_fresh_load(
         assert np.array_equal(live.render().pixels, r.render(at(z), with_tear=True).pixels), z
 
 
+@pytest.mark.slow
 def test06_the_keeper_reloads_only_for_another_layout(tmp_path, variant):
     from fxgen.frames import FrameSource
     from render.live import SceneKeeper

@@ -57,6 +57,7 @@ def runs(tmp_path_factory, variant):
     return out
 
 
+@pytest.mark.slow
 def test01_every_face_is_shown_at_the_target_luminance(runs):
     plain_dir, plain = runs[False]
     folder, matched = runs[True]

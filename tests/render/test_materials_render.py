@@ -29,6 +29,7 @@ def test01_jensen_skin1_numbers_and_tone_scaling():
         assert y == pytest.approx(LUMA @ materials.skin_albedo(tone), rel=1e-3)
 
 
+@pytest.mark.slow
 def test02_subsurface_skin_renders_finite_and_differs_from_principled(variant):
     face = egg(4)
     render = {"resolution": [48, 48], "spp": 16}
@@ -62,6 +63,7 @@ def _film_stats(face, tmp_path, top, bottom):
             "min": float(yw[cover].min())}
 
 
+@pytest.mark.slow
 def test03_thin_film_on_skin_has_no_leaks_or_black_speckles(variant, tmp_path):
     """A 0.1 mm water film (top 0.05 mm above the skin, base 0.05 mm inside it) on lit skin.
 

@@ -20,6 +20,7 @@ def pair(variant, tmp_path_factory):
     return render_stimulus(stim, tmp_path_factory.mktemp("pool_pair"), pair=True)
 
 
+@pytest.mark.slow
 def test01_renders_finite_and_the_far_half_is_bit_identical(pair):
     img_w, img_o, w, *_ = read_pair(pair)
     assert np.isfinite(img_w).all() and np.isfinite(img_o).all()

@@ -75,6 +75,7 @@ def _eye_image(face, res=48, spp=4, **kw):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test03_redness_zero_renders_the_same_bits(ict, variant):
     from fxgen.face.ict import ict_head
 
@@ -84,6 +85,7 @@ def test03_redness_zero_renders_the_same_bits(ict, variant):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test04_relief_and_wet_skin_render_finite_and_relief_shows_up_close(ict, variant):
     wet = _eye_image(ict, wetness=np.full(len(ict.skin.vertices), 0.5, np.float32))
     assert np.isfinite(wet).all() and wet[..., 3].min() > 0.99

@@ -79,6 +79,7 @@ def test02_the_skin_parts_load_each_distinct_subtree_once(variant):
 
 
 @pytest.mark.parametrize("cut", ["share_plugins", "shadow_cuts"])
+@pytest.mark.slow
 def test03_the_cuts_leave_every_bit(cut, tmp_path, variant, monkeypatch):
     """The split skin of the egg with a drop in front, with and without sharing equal BSDFs
     and with and without the shadow-ray cuts: the same image to the bit."""

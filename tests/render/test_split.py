@@ -114,6 +114,7 @@ def test03_the_parts_cover_every_triangle_once_and_stay_as_a_tear_wets_the_skin(
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test04_the_split_skin_renders_the_pixels_of_the_whole_tree(tmp_path, variant):
     """A drop in front of the egg: the skin split into its parts and the skin with its whole
     (wet-skin) tree on every triangle give the same image to float rounding (a blend of weight

@@ -103,6 +103,7 @@ def test04b_a_mesh_tear_may_be_sunk_as_deep_as_it_says(face, tmp_path):
     assert sunk.id != plain.id  # and it is part of the id
 
 
+@pytest.mark.slow
 def test05_pair_is_bit_identical_outside_the_difference_mask(pair):
     stim, result = pair
     img_w, img_o, w, o, hw, ho = read_pair(result)
@@ -207,6 +208,7 @@ def test08_cli_render_pair_and_bad_input_exit_codes(tmp_path, face, variant):
     assert not (tmp_path / "o2").exists() and not (tmp_path / "o4").exists()
 
 
+@pytest.mark.slow
 def test09_scalar_mask_fallback_matches_llvm(tmp_path, variant, scalar_variant):
     """The tear mask, depth and normals come out alike from the scalar ray-by-ray fallback."""
     import subprocess

@@ -36,6 +36,7 @@ def test01_without_water_it_renders_what_path_renders(face, variant):
     assert abs(out["path"].mean() / out["tearpath"].mean() - 1.0) < 0.01
 
 
+@pytest.mark.slow
 def test02_skin_under_a_film_far_less_noisy_and_as_bright(face, tmp_path, variant):
     """A 0.25 mm film on lit skin, 32x32: the noise under it (half the difference of two
     seeds) at 36 spp is under a third of ``path``'s, and its mean brightness is within 5 % of
@@ -105,6 +106,7 @@ def test05_each_render_traces_every_loop_body_once(face, tmp_path, variant, capf
     assert not [line for line in loops if "re-recording" in line], loops
 
 
+@pytest.mark.slow
 def test06_the_fixed_cost_cuts_leave_every_bit(face, tmp_path, variant, monkeypatch):
     """With and without the cuts of :data:`render.integrator.FIXED_COST_CUTS` (mask cells only
     in the tear's pixel box, loops traced once, one BSDF call a vertex) the image, its tear

@@ -102,6 +102,7 @@ def test03_two_valued_samples_give_the_exact_variance(any_variant, integrator):
 
 @pytest.mark.render
 @pytest.mark.parametrize("integrator", ["path", "tearpath"])
+@pytest.mark.slow
 def test04_image_bits_unchanged_by_the_moments(any_variant, integrator):
     off, _ = _panel_image(RenderSettings(resolution=(32, 32), spp=16), integrator)
     from render.pair import render_estimate
@@ -129,6 +130,7 @@ def test04_image_bits_unchanged_by_the_moments(any_variant, integrator):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test05_variance_over_spp_is_the_variance_of_the_pixel_mean(face, drop_file, variant):
     # The egg and its drop (tearpath, depth 12), independent samples: over K seeds, the
     # spread of each pixel's mean (A, unbiased for sigma^2 / spp) against the variance image
@@ -165,6 +167,7 @@ def test05_variance_over_spp_is_the_variance_of_the_pixel_mean(face, drop_file, 
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test06_pair_bits_files_headers_and_manifest(pairs):
     _, off = pairs[False]
     _, on = pairs[True]
@@ -218,6 +221,7 @@ times = [0.0]
     return path
 
 
+@pytest.mark.slow
 def test07_study_lists_variance_files_and_resumes_only_when_they_match(face, tmp_path, variant):
     path = _study(tmp_path, face)
     out = tmp_path / "out"

@@ -81,6 +81,7 @@ def test08_cuda_preferred_when_it_works(monkeypatch):
 
 
 @pytest.mark.skipif(not BAD_LLVM.exists(), reason="needs Debian's libLLVM-15 to reproduce the abort")
+@pytest.mark.slow
 def test09_real_llvm15_aborts_only_the_child_and_info_says_scalar():
     env = dict(os.environ, DRJIT_LIBLLVM_PATH=str(BAD_LLVM))
     child = subprocess.run([sys.executable, "-c", variants._PROBE], env=env, capture_output=True)

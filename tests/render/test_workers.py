@@ -264,8 +264,8 @@ def test07_nan_samples_are_dropped_and_counted(tmp_path, variant):
         "ball": {"type": "sphere", "radius": 0.5, "center": [0, 0, 3]},
     })
 
-    class Settings:
-        spp, seed = 4, 0
+    class Settings:  # what render_loaded reads of RenderSettings
+        spp, seed, passes = 4, 0, (4,)
 
     img = render_loaded(scene, Settings, with_tear=False)
     assert np.all(np.isfinite(img.pixels))
