@@ -225,6 +225,8 @@ def stimulus_scene_files(renderer, frame, *, with_tear: bool = True):
 
     stim = renderer.stim
     scene = scene_dict(stim.camera, stim.lights, stim.settings, {})
+    # the mitsuba command line renders the whole spp in one call (fxgen's passes are its own)
+    scene["sensor"]["sampler"]["sample_count"] = int(stim.settings.spp)
     return scene_files(scene, renderer.shape_specs(frame, with_tear=with_tear),
                        renderer.hair_specs(frame))
 

@@ -35,7 +35,11 @@ def sensor_dict(camera: CameraPreset, settings: RenderSettings) -> dict:
         "near_clip": 10.0,
         "far_clip": 10000.0,
         "to_world": _look_at(camera.origin, camera.target, camera.up),
-        "sampler": {"type": settings.sampler, "sample_count": settings.spp, "seed": settings.seed},
+        # The sampler is made for the largest render pass (all of the spp where one pass holds
+        # it): one made for 262144 spp and rendered in passes of 1024 died with signal 11 in
+        # Mitsuba 3.9.1 at the 22nd pass.
+        "sampler": {"type": settings.sampler, "sample_count": int(settings.passes[0]),
+                    "seed": settings.seed},
         "film": {
             "type": "hdrfilm",
             "width": int(width),

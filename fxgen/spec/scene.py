@@ -42,6 +42,7 @@ __all__ = [
     "MASK_SUBPIXELS",
     "MAX_PIXELS",
     "MAX_LANES_PER_PASS",
+    "MAX_SPP_PER_PASS",
     "MAX_SPP",
     "PRESET_KINDS",
     "RenderSettings",
@@ -63,6 +64,11 @@ MAX_SPP = 2**32 - 1
 #: this many lanes (:func:`sample_passes`). 2^26 keeps every preset in one pass (1024 x 1024 at
 #: 64 spp, 512 x 512 at 256).
 MAX_LANES_PER_PASS = 2**26
+#: Most samples per pixel in one pass. Memory grows with a pass's samples per pixel, not only
+#: with its lanes: on the frontal crying example, 2^26 lanes took 1.1 GB at 512 x 512 x 256 spp
+#: but 4.1 GB at 64 x 64 x 16384 spp, and passes of those died with signal 11 at 5.2 GB; at 1024
+#: spp a pass took 1.0 GB. A square and a power of two, as the samplers want.
+MAX_SPP_PER_PASS = 1024
 #: Bytes of memory a rendered pixel needs at the peak (the film, the image, the rays of one pass,
 #: the masks, depth and normals, the files' buffers): 330 measured between 1024 x 1024 and
 #: 2048 x 2048 on the procedural head, rounded up.
@@ -231,8 +237,8 @@ def _largest_allowed(n: int, sampler: str) -> int:
 def sample_passes(spp: int, pixels: int, sampler: str = "independent", *,
                   max_lanes: int | None = None) -> tuple[int, ...]:
     """How a render of ``spp`` samples per pixel over ``pixels`` pixels is split into passes of
-    at most ``max_lanes`` (default :data:`MAX_LANES_PER_PASS`) samples each: ``(spp,)`` where
-    it fits in one (so such renders are as they always were), else the passes' sample counts,
+    at most ``max_lanes`` (default :data:`MAX_LANES_PER_PASS`) samples each and at most
+    :data:`MAX_SPP_PER_PASS` samples a pixel: ``(spp,)`` where it fits in one (so such renders are as they always were), else the passes' sample counts,
     summing to ``spp``. Each pass's count is one the sampler takes as it is (a square for the
     stratified samplers; see :func:`_largest_allowed`), as large as the bound allows: equal
     passes of the largest such count, and smaller ones for the rest. A film whose every pixel
@@ -241,9 +247,10 @@ def sample_passes(spp: int, pixels: int, sampler: str = "independent", *,
     """
     max_lanes = MAX_LANES_PER_PASS if max_lanes is None else int(max_lanes)
     spp, pixels = int(spp), int(pixels)
-    if spp * pixels <= max_lanes:
+    most = min(MAX_SPP_PER_PASS, max(1, max_lanes // max(pixels, 1)))
+    if spp <= most:
         return (spp,)
-    cap = max(1, max_lanes // max(pixels, 1))
+    cap = most
     out = []
     left = spp
     while left:

@@ -20,6 +20,7 @@ def test01_passes_sum_to_the_spp_each_fits_and_each_is_a_count_the_sampler_takes
     passes = sample_passes(spp, pixels, sampler)
     assert sum(passes) == spp
     assert max(passes) * pixels <= spec_scene.MAX_LANES_PER_PASS
+    assert max(passes) <= spec_scene.MAX_SPP_PER_PASS
     if sampler in ("stratified", "multijitter"):
         assert all(round(n ** 0.5) ** 2 == n for n in passes)
     if sampler == "ldsampler":
