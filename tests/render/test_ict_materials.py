@@ -124,6 +124,7 @@ def test06_other_faces_keep_their_look():
     assert complexion_densities(face) is None and mucosa_density(face) is None
 
 
+@pytest.mark.slow
 def test07_shape_specs_of_the_ict_head(ict):
     from render.scene import shape_specs
 

@@ -34,6 +34,7 @@ def _find(d, kind):
     return None
 
 
+@pytest.mark.slow
 def test01_relief_wraps_the_skin_bsdf_dry_and_wet(ict):
     from render.scene import shape_specs
 
