@@ -426,9 +426,16 @@ class _GlbTargets:
         self.skin_targets: list[_Target] = []
         self.part_targets: dict[str, list[_Target]] = {}
         self.part_shapes: dict[str, list[int]] = {}
+        self.wrinkles = self.deformer is not None and len(self.deformer.vertex_ids) > 0
+        self.ids = np.asarray(self.deformer.vertex_ids if self.wrinkles else (), dtype=np.int64)
+        if self.wrinkles:
+            self.nrm_ids = _one_ring(self.faces, self.ids, len(rest))
         self.shape_dn = np.zeros((len(self.shapes), len(rest), 3))
+        # the blendshapes' displacement of the wrinkled vertices, taken off each frame
+        self.shape_d = np.zeros((len(self.shapes), len(self.ids), 3))
         for i, name in enumerate(self.shapes):
             delta = face.morphs.skin_delta({name: 1.0})
+            self.shape_d[i] = delta[self.ids]
             self.shape_dn[i] = vertex_normals(rest + delta, self.faces) - self.rest_n
             self.skin_targets.append(_Target(name, *_sparse(delta), *_sparse(self.shape_dn[i], 1e-6)))
             for part, d in face.morphs.part_deltas({name: 1.0}).items():
@@ -440,20 +447,19 @@ class _GlbTargets:
                 self.part_targets.setdefault(part, []).append(
                     _Target(name, *_sparse(d), *_sparse(dn, 1e-6)))
                 self.part_shapes.setdefault(part, []).append(i)
-        self.wrinkles = self.deformer is not None and len(self.deformer.vertex_ids) > 0
-        if self.wrinkles:
-            self.ids = np.asarray(self.deformer.vertex_ids, dtype=np.int64)
-            self.nrm_ids = _one_ring(self.faces, self.ids, len(rest))
         self.frame_targets: list[_Target] = []
 
-    def add_frame(self, k: int, t: float, verts: np.ndarray) -> None:
-        """Frame ``k``'s wrinkle target, from its skin ``verts`` (n, 3) at time ``t``."""
+    def add_frame(self, k: int, verts: np.ndarray) -> None:
+        """Frame ``k``'s wrinkle target, from its skin ``verts`` (n, 3): what the blendshapes'
+        movement does not explain."""
         if not self.wrinkles:
             return
-        wrinkle = (self.deformer.deform(t)[self.ids] - self.rest[self.ids]).astype(np.float32)
+        wrinkle = verts[self.ids] - self.rest[self.ids]
         dn = vertex_normals(verts, self.faces)[self.nrm_ids] - self.rest_n[self.nrm_ids]
         if len(self.shapes):
+            wrinkle = wrinkle - np.tensordot(self.W[k], self.shape_d, axes=1)
             dn = dn - np.tensordot(self.W[k], self.shape_dn[:, self.nrm_ids], axes=1)
+        wrinkle = wrinkle.astype(np.float32)
         self.frame_targets.append(_Target(f"frame_{k}", self.ids, wrinkle, self.nrm_ids,
                                           dn.astype(np.float32)))
 
@@ -530,7 +536,7 @@ def write_animation(source, times, out_dir, *, ply: bool = True, glb: bool = Tru
                         tear_names.append(f"{name}_{names[k]}.ply")
                         (stage / tear_names[-1]).write_bytes(_ply_bytes(mesh.vertices, mesh.faces))
             if glb:
-                glb_parts.add_frame(k, float(t), verts)
+                glb_parts.add_frame(k, verts)
         if glb:
             (stage / "animation.glb").write_bytes(glb_parts.glb(tear_frames, names))
             (stage / BLENDER_SCRIPT).write_bytes((Path(__file__).parent / "data" / BLENDER_SCRIPT)

@@ -9,12 +9,12 @@ manifests, so they have the real layout without a render.
 import csv
 import json
 import math
-import os
 import shutil
 import subprocess
 
 import numpy as np
 import pytest
+from _programs import chromium
 
 from cli.diff import COLUMNS, EPILOG
 from cli.main import build_parser, main
@@ -332,22 +332,10 @@ def test10_render_folders_pair_by_id_or_label_and_rows_fail_alone(tmp_path, caps
     assert "give two images or two folders" in capsys.readouterr().err
 
 
-def _chromium():
-    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
-        if shutil.which(name):
-            return shutil.which(name)
-    return None
-
-
 def test11_html_report_renders_in_headless_chromium(tmp_path, capsys):
     """The set report in a real browser: it loads its images (relative paths) and shows each
     row's status badge in its colour."""
-    browser = _chromium()
-    if browser is None:
-        why = "no Chromium to render the report in (apt-get install -y chromium)"
-        if os.environ.get("FXGEN_REQUIRE_CHROMIUM"):  # CI installs it: its absence is a failure
-            pytest.fail(why)
-        pytest.skip(why)
+    browser = chromium()
     import imageio.v3 as iio
 
     ok, warm, hot = _rgba(13), _rgba(14), _rgba(15)

@@ -25,6 +25,7 @@ from urllib.parse import unquote
 
 import numpy as np
 import pytest
+from _programs import chromium
 
 from outputs.exports import (FACTORS, codebook, image_trials, jspsych_version, study_trials,
                              two_lists, write_exports)
@@ -270,17 +271,6 @@ def test05_a_rewrite_replaces_its_own_files_and_leaves_the_researchers(study, tm
 # -- the pages, run from disk --------------------------------------------------------------------
 
 
-def _chromium():
-    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
-        if shutil.which(name):
-            return shutil.which(name)
-    why = ("no Chromium here (chromium / google-chrome on PATH): the pages' run from disk "
-           "is not checked")
-    if os.environ.get("FXGEN_REQUIRE_CHROMIUM"):  # CI installs it: its absence is a failure
-        pytest.fail(why)
-    pytest.skip(why)
-
-
 def _chromium_dom(cmd, env, timeout=30) -> str | None:
     """Chromium's dumped DOM, or None when it hung (its whole process group is ended)."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
@@ -302,7 +292,7 @@ def _run_page(page: Path, tmp_path: Path, query="autorun=1"):
     for attempt in range(2):
         home = tmp_path / f"run{attempt}" / "home"
         home.mkdir(parents=True, exist_ok=True)
-        cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+        cmd = [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
                f"--user-data-dir={home.parent / 'profile'}", "--virtual-time-budget=60000",
                "--dump-dom", f"{page.resolve().as_uri()}?{query}"]
         dom = _chromium_dom(cmd, {**os.environ, "HOME": str(home)})

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
+from _programs import bpy_python
 import trimesh
 
 from fxgen.animation import read_accessor, read_glb, write_animation
@@ -312,13 +312,7 @@ def test21_blender_imports_the_glb_as_the_ply_frames(crying_glb, tmp_path):
     from scipy.spatial import cKDTree
 
     from fxgen.frames import FrameSource
-    from render import cycles_scene as cs
-
-    exe, why = cs.find_python()
-    if exe is None:
-        if os.environ.get("FXGEN_REQUIRE_CYCLES"):
-            pytest.fail(why)
-        pytest.skip(why)
+    exe = bpy_python()
     face, files, out = crying_glb
     script = tmp_path / "dump.py"
     script.write_text(_BLENDER_DUMP)

@@ -6,10 +6,10 @@ picture as Mitsuba, seeds independent and repeatable."""
 
 import json
 import math
-import os
 
 import numpy as np
 import pytest
+from _programs import bpy_python
 from _stand_ins import CLOSE_CAMERA, frame, stimulus
 
 from fxgen.errors import InputError
@@ -151,15 +151,6 @@ def test06_clear_errors(face, drop_file, variant, tmp_path, monkeypatch):
     assert "pip install 'bpy==4.5.*'" in why
 
 
-def _cycles_python():
-    exe, why = cs.find_python()
-    if exe is None:
-        if os.environ.get("FXGEN_REQUIRE_CYCLES"):
-            pytest.fail(why)
-        pytest.skip(why)
-    return exe
-
-
 def test07_cycles_renders_the_same_picture(face, drop_file, variant, tmp_path):
     """Cycles' image of the egg and its drop against Mitsuba's: the same mean brightness on
     the subject (within 5 %) and the same picture (8 x 8 block means correlated above 0.97: a
@@ -167,7 +158,7 @@ def test07_cycles_renders_the_same_picture(face, drop_file, variant, tmp_path):
     different noise, the same seed the same pixels."""
     from render.pair import Renderer
 
-    python = _cycles_python()
+    python = bpy_python()
     stim = _stim(face, drop_file, spp=64)
     r = Renderer(stim, pairs=False)
     fr = frame(stim, face)
