@@ -60,7 +60,7 @@ DEFORM_FRAMES: int = 40
 
 def add_arguments(p) -> None:
     p.add_argument("which", choices=("render", "deform", "memory", "face", "water", "study",
-                                     "noise"),
+                                     "noise", "tears"),
                    help="which benchmark")
     p.add_argument("--out", type=Path, default=Path("results/bench"), help="where the tables go")
     p.add_argument("--quick", action="store_true",
@@ -95,6 +95,10 @@ def run(args) -> int:
 
         noise_bench(args.out, quick=args.quick, cycles_python=args.cycles_python,
                     default_only=args.default_only)
+    elif args.which == "tears":  # cli/bench_tears.py: noise inside the tear, mirror light
+        from cli.bench_tears import tears_bench
+
+        tears_bench(args.out, quick=args.quick)
     elif args.which == "memory":
         rss = memory_bench(args.out, args.frames)
         print(f"RSS {rss[min(5, len(rss) - 1)]:.0f} MiB at frame 5, {rss[-1]:.0f} MiB at frame "

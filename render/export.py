@@ -172,7 +172,7 @@ sclera and cornea mask) ``textures/<key>_<property path>.exr``. Returns ``({rela
                     "uses 'path' (the same light transport, without see-through shadow rays; "
                     "noisier under tears)")
         scene["integrator"] = {k: v for k, v in integrator.items()
-                               if k != "emitter_selection"} | {"type": "path"}
+                               if k not in ("emitter_selection", "mirror_light")} | {"type": "path"}
     files: dict[str, bytes] = {}
     copies: dict[str, str] = {}
     env = scene.get("environment")

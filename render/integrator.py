@@ -142,24 +142,27 @@ def _integrator_class():
             # "scene": Mitsuba's emitter distribution (sampling_weight); "local": each
             # shading point's own estimate of every emitter's irradiance (:func:`_light_table`)
             self.local = str(props.get("emitter_selection", "scene")) == "local"
+            # The light a smooth dielectric (water, the cornea) reflects, traced at every
+            # such vertex (:meth:`mirror`); False: found only when the path reflects.
+            self.mirror_light = bool(props.get("mirror_light", True))
             self.lights = None
 
         def aov_names(self):
             return []
 
         @dr.syntax
-        def shadow(self, scene, si, ds, active):
-            """Transmittance to the light sample ``ds`` through specular-only transmitters,
+        def shadow(self, scene, si, target, active):
+            """Transmittance to the light sample's point ``target`` through specular-only transmitters,
             and whether the ray crossed any."""
             T = mi.Float(1.0)
             crossed = mi.Bool(False)
-            ray = si.spawn_ray_to(ds.p)
+            ray = si.spawn_ray_to(target)
             n = mi.UInt32(0)
             go = mi.Bool(active)
-            # only the BSDF's flags and the geometric normal are read at a hit
-            flags = mi.RayFlags.Minimal if SHADOW_CUTS else mi.RayFlags.All
             while dr.hint(go, max_iterations=-1, label="tearpath shadow"):
-                s = scene.ray_intersect(ray, flags, False, go)
+                # only the BSDF's flags and the geometric normal are read at a hit
+                s = scene.ray_intersect(ray, mi.RayFlags.Minimal if SHADOW_CUTS else mi.RayFlags.All,
+                                        False, go)
                 hit = go & s.is_valid()
                 bsdf = s.bsdf() if SHADOW_CUTS else s.bsdf(ray)
                 clear = mi.has_flag(bsdf.flags(), mi.BSDFFlags.DeltaTransmission)
@@ -167,14 +170,47 @@ def _integrator_class():
                 T = dr.select(hit & ~clear, 0.0, dr.select(hit, T * (1.0 - F), T))
                 crossed |= hit & clear
                 n += 1
-                ray = s.spawn_ray_to(ds.p)
+                ray = s.spawn_ray_to(target)
                 go = hit & clear & (n < self.interfaces)
             T = dr.select(go, 0.0, T)  # still inside glass after the last allowed interface
             return T, crossed
 
+        def mirror(self, scene, si, beta, active):
+            """The light that ``si``'s delta reflection lobe sends along the mirror
+            direction, found by tracing that direction's first segment: ``beta R Le``, with
+            ``R`` the lobe's reflectance (Fresnel's share, times a blend's weight) and ``Le``
+            the emission the mirror ray meets (a light, or the environment where it meets
+            nothing); and where ``si``'s BSDF has such a lobe at all (only lit from outside:
+            inside water or the eye the mirror ray meets no light)."""
+            R = mi.Spectrum(0.0)
+            wo = mi.Vector3f(0.0)
+            bsdf = si.bsdf()
+            go = (active & (mi.Frame3f.cos_theta(si.wi) > 0.0)
+                  & mi.has_flag(bsdf.flags(), mi.BSDFFlags.DeltaReflection))
+            has = mi.Bool(False)
+            # The lobe sampled alone (the context's component): a dielectric's weight is then
+            # its Fresnel reflectance, with pdf 1; a blend's, the nested one's times its
+            # weight. One call per component index the scene's mirror lobes have
+            # (:func:`_mirror_lobes`); a BSDF whose component of that index is no mirror lobe
+            # samples something else, left out by its sampled type.
+            for component in self.mirror_lobes:
+                ctx = mi.BSDFContext()
+                ctx.component = component
+                bs, w = bsdf.sample(ctx, si, 0.0, mi.Point2f(0.5, 0.5), go & ~has)
+                mask = go & ~has & mi.has_flag(bs.sampled_type, mi.BSDFFlags.DeltaReflection)
+                R = dr.select(mask, w, R)
+                wo = dr.select(mask, bs.wo, wo)
+                has |= mask
+            ray = si.spawn_ray(si.to_world(wo))
+            s = scene.ray_intersect(ray, mi.RayFlags.All, False, has)
+            Le = s.emitter(scene, has).eval(s, has)
+            return dr.select(has, beta * R * Le, 0.0), has
+
         def sample(self, scene, sampler, ray, medium=None, active=True):
             if self.local:
                 self.lights = _light_table(scene)
+            if self.mirror_light:
+                self.mirror_lobes = _mirror_lobes(scene)
             # Traced once, not twice. drjit re-traces a loop's body to drop the state
             # variables the body leaves unchanged: always with its loop optimisations on,
             # else those narrower than the loop. Here they are the ray's time (one value for
@@ -227,6 +263,9 @@ def _integrator_class():
                 count = mi.Bool(active)
                 if dr.hint(self.hide_emitters, mode="scalar"):
                     count &= depth > 0
+                # Reached by a mirror reflection whose emission :meth:`mirror` added already
+                # (marked by a negative pdf: after a delta lobe only its square enters a weight)
+                count &= prev_pdf >= 0.0
                 L = dr.select(count, L + beta * w * ds.emitter.eval(si, count), L)
 
                 bsdf = si.bsdf(ray)
@@ -239,6 +278,13 @@ def _integrator_class():
                           | mi.has_flag(flags, mi.BSDFFlags.DeltaTransmission))
                 valid |= active & si.is_valid() & opaque
                 active_next = active & si.is_valid() & (depth + 1 < self.max_depth)
+
+                # The light the vertex's mirror lobe reflects, traced whichever lobe the path
+                # takes on; the path that takes that lobe then skips the emission it meets.
+                has_mirror = mi.Bool(False)
+                if dr.hint(self.mirror_light and bool(self.mirror_lobes), mode="scalar"):
+                    L_mirror, has_mirror = self.mirror(scene, si, beta, active_next)
+                    L += L_mirror
 
                 # Next-event estimation with see-through shadow rays.
                 em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
@@ -261,9 +307,11 @@ def _integrator_class():
                 # No shadow ray where the BSDF sends no light towards the sample (a light below
                 # the surface's horizon): that term adds 0 whatever the ray meets.
                 shadow_em = em & dr.any(f_em != 0.0) if SHADOW_CUTS else em
-                T, _ = self.shadow(scene, si, ds_em, shadow_em)
+                T, _ = self.shadow(scene, si, ds_em.p, shadow_em)
                 w_em = dr.select(ds_em.delta, 1.0, _mis(ds_em.pdf, pdf_em))
                 L = dr.select(em, L + beta * w_em * T * f_em * em_weight, L)
+
+                mirrored = has_mirror & mi.has_flag(bs.sampled_type, mi.BSDFFlags.DeltaReflection)
 
                 # Continue the path.
                 delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
@@ -276,7 +324,7 @@ def _integrator_class():
                 eta *= bs.eta
                 beta *= bsdf_weight
                 prev_si = si
-                prev_pdf = bs.pdf
+                prev_pdf = dr.select(mirrored, -1.0, bs.pdf)
                 prev_delta = delta
 
                 beta_max = dr.max(mi.unpolarized_spectrum(beta))
@@ -293,6 +341,23 @@ def _integrator_class():
     _CLASSES[mi.variant()] = TearPathIntegrator
     return TearPathIntegrator
 
+
+
+def _mirror_lobes(scene) -> list[int]:
+    """The component indices of the delta reflection lobes of the scene's BSDFs (a smooth
+    dielectric's, a blend's holding one), sorted."""
+    groups: set[int] = set()
+    seen: set[int] = set()
+    for shape in scene.shapes():
+        b = shape.bsdf()
+        if b is None or id(b) in seen:
+            continue
+        seen.add(id(b))
+        for i in range(b.component_count()):
+            if mi.has_flag(b.flags(i), mi.BSDFFlags.DeltaReflection):
+                groups.add(i)
+                break
+    return sorted(groups)
 
 
 # --- Emitters picked by their estimated irradiance at each shading point ("local") ---------

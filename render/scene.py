@@ -61,6 +61,8 @@ def integrator_dict(settings: RenderSettings) -> dict:
         out["rr_depth"] = int(settings.rr_depth)
     if out["type"] == "tearpath" and getattr(settings, "emitter_sampling", "uniform") == "local":
         out["emitter_selection"] = "local"
+    if out["type"] == "tearpath" and not getattr(settings, "mirror_light", True):
+        out["mirror_light"] = False
     return out
 
 

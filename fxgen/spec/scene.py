@@ -155,6 +155,11 @@ class RenderSettings(Model):
     emitter_sampling: Literal["uniform", "contribution", "local"] = "uniform"
     #: ``tearpath`` (:mod:`render.integrator`): ``path`` with shadow rays that see through tears.
     integrator: Literal["path", "volpath", "tearpath"] = "path"
+    #: ``tearpath``: the light that water and the cornea mirror, traced at every such vertex
+    #: (the mirror direction's first segment; the image's mean is unchanged, its noise in
+    #: highlights far lower); False: found only by the paths that happen to reflect, with
+    #: probability the Fresnel reflectance (2 to 4 %), as Mitsuba's ``path`` does.
+    mirror_light: StrictBool = True
     max_depth: Integer = Field(default=8, ge=1, le=1024)
     #: The path depth from which Russian roulette may end a path (Mitsuba's ``rr_depth``;
     #: unbiased at any value, fewer deep bounces traced the lower it is).
@@ -193,6 +198,8 @@ class RenderSettings(Model):
             data.pop("emitter_sampling", None)
         if self.rr_depth == 5:  # Mitsuba's default, as before the setting
             data.pop("rr_depth", None)
+        if self.mirror_light:  # the default: the same ids (the same image in the mean)
+            data.pop("mirror_light", None)
         return data
 
     @field_validator("resolution")

@@ -127,3 +127,73 @@ def test06_the_fixed_cost_cuts_leave_every_bit(face, tmp_path, variant, monkeypa
     assert 0 < a.tear_mask.mean() < 0.3
     for name in ("pixels", "tear_mask", "depth", "normal"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def _mirror_scene(mirror: bool, spp: int, seed: int, cornea: bool):
+    """A slab of water (or of a blend holding the water's dielectric, as the eye's shell holds
+    its cornea: the mirror lobe another component's) on a diffuse floor, seen obliquely, with
+    a rectangular light where the slab mirrors it into the middle of the view, in a dim
+    environment: the plain Mitsuba scene of ``tearpath`` with or without the mirror light,
+    wrapped in ``rgbmoment``."""
+    import mitsuba as mi
+
+    from render.integrator import MOMENT_NAME, register
+
+    register()
+    T = mi.ScalarTransform4f
+    water = {"type": "dielectric", "int_ior": 1.336}
+    if cornea:
+        water = {"type": "blendbsdf", "weight": 1.0, "bsdf_1": water, "bsdf_0": {"type": "diffuse"}}
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": MOMENT_NAME, "nested": {
+            "type": "tearpath", "max_depth": 8, "rr_depth": 2, "hide_emitters": True,
+            "mirror_light": mirror}},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0, -40, 40], target=[0, 0, 0], up=[0, 0, 1]),
+                   "sampler": {"type": "independent", "sample_count": spp, "seed": seed},
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16, "pixel_format": "rgb",
+                            "rfilter": {"type": "box"}}},
+        "floor": {"type": "rectangle", "to_world": T().translate([0, 0, -1]).scale(60),
+                  "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.5, 0.4]}}},
+        "slab": {"type": "cube", "to_world": T().translate([0, 0, -0.5]).scale([30, 30, 0.5]),
+                 "bsdf": water},
+        "light": {"type": "rectangle", "to_world": T().look_at(origin=[-10, 45, 40], target=[0, 0, 0],
+                                                                up=[0, 0, 1]).scale(10),
+                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [8, 8, 8]}}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.1, 0.1, 0.12]}},
+    })
+
+
+def _mean_var(mirror, spp, seed, cornea):
+    import mitsuba as mi
+
+    scene = _mirror_scene(mirror, spp, seed, cornea)
+    img = np.asarray(mi.render(scene, seed=seed), dtype=np.float64)
+    mean, m2 = img[..., 3:6], img[..., 6:9]
+    return mean, np.maximum(m2 - mean**2, 0.0)
+
+
+@pytest.mark.parametrize("cornea", [False, True], ids=["water", "cornea"])
+def test07_the_mirror_light_leaves_the_mean_and_cuts_the_noise(variant, cornea):
+    """Tracing the light a smooth dielectric mirrors at every vertex is unbiased: at 1024 spp
+    its 2 x 2 block means agree with the sampled reflection's (today's ``path`` behaviour)
+    within 5 standard errors, for water and for a blend holding it; and on water it cuts the per-sample variance where the drop mirrors the
+    light (the pixels whose variance the old way puts above 10x the floor's: there the median
+    ratio of the variances is under a tenth; a pixel the light's mirror image only partly
+    covers keeps the noise of that coverage)."""
+    spp = 1024
+    m_old, v_old = _mean_var(False, spp, 3, cornea)
+    m_new, v_new = _mean_var(True, spp, 4, cornea)
+    block = lambda a: a.reshape(8, 2, 8, 2, 3).mean(axis=(1, 3))  # noqa: E731
+    se = np.sqrt(block(v_old) / (4 * spp) + block(v_new) / (4 * spp)) + 1e-6
+    z = (block(m_old) - block(m_new)) / se
+    assert np.abs(z).max() < 5.0, np.abs(z).max()
+    if cornea:  # Mitsuba's blend of a mesh shows no sharp mirror image to measure noise on
+        return
+    lum_old, lum_new = v_old @ LUMA, v_new @ LUMA
+    floor = np.median(lum_old)
+    glint = lum_old > 10 * floor
+    assert glint.sum() >= 3, glint.sum()
+    ratio = np.median(lum_new[glint] / lum_old[glint])
+    assert ratio < 0.1, (ratio, lum_new[glint], lum_old[glint])
