@@ -75,6 +75,12 @@ class Frame:
         by construction. A user's tear meshes are not among them.
     allowance_mm : mapping of str to float
         How deep each tear's vertices may lie inside the skin.
+    menisci : tuple of (str, str, trimesh.Trimesh)
+        The face's own lower-lid tear menisci (side suffix, name, water shell): in both images
+        of a pair (:attr:`fxgen.spec.face.FaceSpec.lid_meniscus_mm`).
+    pool_sides : frozenset of str
+        The sides (``"l"``, ``"r"``) with a ``pool`` tear, whose meniscus replaces the face's
+        own there in the with-tear image.
     """
 
     time: float
@@ -83,6 +89,14 @@ class Frame:
     wetness: np.ndarray | None = None
     generated: tuple = ()
     allowance_mm: dict = field(default_factory=dict)
+    menisci: tuple = ()
+    pool_sides: frozenset = frozenset()
+
+    def lid_menisci(self, with_tear: bool) -> tuple:
+        """The face's menisci one image shows, as (name, mesh): all of them without the tear;
+        with it, none on a side whose ``pool`` tear holds its own."""
+        return tuple((name, mesh) for side, name, mesh in self.menisci
+                     if not (with_tear and side in self.pool_sides))
 
     def check_tears(self, *, generated: bool = True) -> None:
         """:class:`InputError` naming a tear that lies inside the skin. ``generated=False``
@@ -115,8 +129,10 @@ class FrameSource:
         Movement layers; their ARKit tracks are read once.
     """
 
-    def __init__(self, face: Face, layers=(), tears=(), blendshapes=()):
+    def __init__(self, face: Face, layers=(), tears=(), blendshapes=(), *,
+                 lid_meniscus_mm: float = 0.0):
         self.face = face
+        self.lid_meniscus_mm = float(lid_meniscus_mm)
         self.layers = tuple(layers)
         self.blendshapes = tuple(b for b in blendshapes if b.scale > 0.0)
         if self.blendshapes and face.morphs is None:
@@ -146,7 +162,8 @@ class FrameSource:
             if stim.face_fingerprint is not None:
                 raise InputError(f"{stim.source}: the stimulus's face was given in code; pass it")
             face = build_face(stim.face)
-        return cls(face, stim.layers, stim.tears, stim.blendshapes)
+        return cls(face, stim.layers, stim.tears, stim.blendshapes,
+                   lid_meniscus_mm=stim.face.lid_meniscus_mm)
 
     def weights_at(self, time: float) -> dict[str, float]:
         """The blendshape weights at ``time``, summed over the blendshape layers (only the
@@ -206,8 +223,10 @@ class FrameSource:
             raise InputError(f"time must be finite, got {time!r}")
         face = self.face_at(time)
         wet = np.zeros(len(face.skin.vertices), np.float32) if wetness else None
+        menisci = self.menisci(face)
+        pools = frozenset(t.suffix for t in self.tear_specs if isinstance(t, PoolTear))
         if not tears:
-            return Frame(time, face, (), wet)
+            return Frame(time, face, (), wet, menisci=menisci, pool_sides=pools)
         tears: list = []
         if self.tear_specs:
             tears, w = tears_at(face, self.tear_specs, time)
@@ -216,7 +235,25 @@ class FrameSource:
         generated = tuple(name for name, _ in tears)
         tears += [(name, mesh) for name, mesh, _ in self.mesh_tears]
         allowance = {name: depth for name, _, depth in self.mesh_tears}
-        return Frame(time, face, tuple(tears), wet, generated, allowance)
+        return Frame(time, face, tuple(tears), wet, generated, allowance, menisci, pools)
+
+    def menisci(self, face: Face) -> tuple:
+        """The face's own lower-lid menisci at its current pose (see :class:`Frame`), kept on
+        the face (the with-tear and without-tear images of a time share them)."""
+        if self.lid_meniscus_mm <= 0.0:
+            return ()
+        from fxgen.tears.meniscus import has_lid_margin, meniscus_mesh
+
+        def build():
+            out = []
+            for suffix in ("l", "r"):
+                if has_lid_margin(face, suffix):
+                    men = meniscus_mesh(face, suffix, self.lid_meniscus_mm,
+                                        where=f"face lid_meniscus_mm ({suffix})")
+                    out.append((suffix, f"lid_meniscus_{suffix}", men.mesh))
+            return tuple(out)
+
+        return face.memo(("lid_menisci", self.lid_meniscus_mm), build)
 
 
 def _read_tear_mesh(tear: MeshTear):

@@ -102,6 +102,7 @@ def layout_key(renderer, frame, with_tear: bool) -> str:
         "tear_absorption": stim.spec.tear_absorption_per_mm,
         "wet": bool(stim.tears),
         "tears": tears,
+        "menisci": [name for name, _ in frame.lid_menisci(with_tear)],
     }, sort_keys=True)
 
 
@@ -146,7 +147,7 @@ class LiveScene:
         :mod:`render.split`, with their faces under the image's wetness); None when the
         image's wetness splits the skin into other parts than the loaded ones."""
         from render.materials import SUBMERGED_ATTRIBUTE, UNRENDERED_PART_MATERIALS
-        from render.scene import tear_key
+        from render.scene import meniscus_key, tear_key
         from render.submersion import submerged_weight
 
         face = frame.face
@@ -168,6 +169,9 @@ class LiveScene:
         for name, mesh in tears:
             out.meshes.append((tear_key(name), mesh.vertices, mesh.faces, mesh.vertex_normals,
                                None))
+        for name, mesh in frame.lid_menisci(self.with_tear):
+            out.meshes.append((meniscus_key(name), mesh.vertices, mesh.faces,
+                               mesh.vertex_normals, None))
         if face.morphs is not None:  # blendshapes move the parts too (lids, jaw, eyes)
             for name, part in face.parts.items():
                 if part.material not in UNRENDERED_PART_MATERIALS:

@@ -9,11 +9,16 @@ import numpy as np
 
 from fxgen.constants import LUMA_REC709
 
-__all__ = ["FLIP_PPD", "luminance", "pair_metrics"]
+__all__ = ["FLIP_PPD", "FLIP_VISIBLE", "luminance", "pair_metrics"]
 
 #: FLIP's viewing condition: pixels per degree of visual angle (FLIP's default, 67, is a 0.7 m
 #: viewing distance from a 24-inch 4K display).
 FLIP_PPD = 67.0
+#: The FLIP error above which a pixel of the tear's footprint counts as visibly changed by
+#: the tear (``flip_visible_share``). A stated choice, not a measured detection threshold
+#: (FLIP is scaled so that 0 is no perceived difference and 1 the largest): a tenth of the
+#: scale, under the 0.3 the crying example's footprint is asked to reach on average.
+FLIP_VISIBLE = 0.1
 
 
 def luminance(rgba: np.ndarray) -> np.ndarray:
@@ -49,7 +54,9 @@ def pair_metrics(with_rgba, without_rgba, tear_mask, diff_mask, with_display, wi
         (``mean_abs_diff_around_tear``); the largest difference outside the mask
         (``max_abs_diff_outside_diff_mask``, 0 by design); and the perceptual difference of the
         display images by FLIP (Andersson et al. 2020) at ``ppd`` (``flip_ppd``), over the image
-        (``flip_mean``) and inside the tear (``flip_mean_in_tear``).
+        (``flip_mean``) and inside the tear (``flip_mean_in_tear``), and the share of the
+        tear's footprint (pixels it covers at all) whose FLIP exceeds :data:`FLIP_VISIBLE`
+        (``flip_visible_share``, with ``flip_visible_threshold``).
     """
     import flip_evaluator
 
@@ -73,5 +80,7 @@ def pair_metrics(with_rgba, without_rgba, tear_mask, diff_mask, with_display, wi
                                            if (~diff).any() else 0.0),
         "flip_mean": float(fmean),
         "flip_mean_in_tear": float(fmap[tear].mean()) if tear.any() else 0.0,
+        "flip_visible_share": float((fmap[tear] > FLIP_VISIBLE).mean()) if tear.any() else 0.0,
+        "flip_visible_threshold": FLIP_VISIBLE,
         "flip_ppd": round(ppd, 3),
     }

@@ -332,7 +332,8 @@ class Renderer:
         return resolve_integrator(self.settings.integrator)
 
     def shape_specs(self, frame, *, with_tear: bool):
-        """The meshes of one image: the tears and their wetness only ``with_tear``.
+        """The meshes of one image: the tears and their wetness only ``with_tear``; the
+        face's lid menisci in both (a side's ``pool`` tear replaces its own with the tear).
 
         The wet-skin BSDF is used in both images of a stimulus that has tears (zero wetness in
         the without-tear one). Split for rendering (:mod:`render.split`), every triangle the
@@ -347,6 +348,7 @@ class Renderer:
             wet=has_tears,
             skin_model=self.stim.spec.skin_model,
             tear_absorption=self.stim.spec.tear_absorption_per_mm,
+            menisci=frame.lid_menisci(with_tear),
         )
 
     def hair_specs(self, frame):

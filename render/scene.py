@@ -215,10 +215,17 @@ def tear_key(name: str) -> str:
     return "tear_" + name.replace(".", "_")
 
 
+def meniscus_key(name: str) -> str:
+    """The scene key of the face's own lid meniscus ``name`` (not a tear: no ``tear_``)."""
+    return "face_" + name.replace(".", "_")
+
+
 def shape_specs(face, *, tears=(), wetness=None, skin_model: str = "principled",
                 wet: bool | None = None, tear_absorption=None,
-                skin_relief: float | None = None) -> list[ShapeSpec]:
-    """The meshes of a face's skin, tears and parts, in scene order (skin, tears, parts).
+                skin_relief: float | None = None, menisci=()) -> list[ShapeSpec]:
+    """The meshes of a face's skin, tears, lid menisci and parts, in scene order (skin,
+    tears, menisci, parts). ``menisci``: the face's own lower-lid tear menisci, (name, mesh),
+    water as the tears are, but part of the face (not in the tear mask).
 
     ``wet`` (default: whether ``wetness`` is given) selects the wet-skin BSDF, weighted by the
     per-vertex ``wetness`` (zeros where it is None). A pair's two images both use the wet-skin
@@ -300,6 +307,9 @@ def shape_specs(face, *, tears=(), wetness=None, skin_model: str = "principled",
     water_interior = None if tear_absorption is None else materials.water_medium(tear_absorption)
     for name, mesh in tears:
         out.append(ShapeSpec(tear_key(name), f"tear_{name}", mesh.vertices, mesh.faces,
+                             mesh.vertex_normals, materials.water_bsdf(), None, water_interior))
+    for name, mesh in menisci:
+        out.append(ShapeSpec(meniscus_key(name), name, mesh.vertices, mesh.faces,
                              mesh.vertex_normals, materials.water_bsdf(), None, water_interior))
     from render.eyes import part_textures
 

@@ -13,7 +13,9 @@ other side, a long strip overhead and a rim behind; each box slightly hotter in 
 than at its edges, with a soft border of about a degree. Their sizes and radiances keep the
 face's exposure close to the studio rig's (same key direction and about the same irradiance).
 
-Run ``python tools/make_softbox_env.py`` (``--out`` to write elsewhere, ``--width``).
+Run ``python tools/make_softbox_env.py`` (``--out`` to write elsewhere, ``--width``);
+``--room`` writes the room alone, ``scenes/lights/room.exr`` (the portrait rig's surroundings,
+``scenes/lights/portrait.toml``).
 """
 
 from __future__ import annotations
@@ -58,15 +60,16 @@ def _smooth(x):
     return x * x * (3.0 - 2.0 * x)
 
 
-def softbox_map(width: int = 512) -> np.ndarray:
-    """(width / 2, width, 3) float32 linear radiance of the studio (module docstring)."""
+def softbox_map(width: int = 512, boxes=SOFTBOXES) -> np.ndarray:
+    """(width / 2, width, 3) float32 linear radiance of the studio (module docstring); with
+    ``boxes = ()`` the room alone (``scenes/lights/room.exr``, the portrait rig's room)."""
     d = directions(width)
     y = d[..., 1]
     room = np.where((y < 0)[..., None],
                     np.asarray(ROOM["wall"]) + np.sqrt(np.clip(-y, 0.0, None))[..., None] * (np.asarray(ROOM["floor"]) - ROOM["wall"]),
                     np.asarray(ROOM["wall"]) + y[..., None] * (np.asarray(ROOM["ceiling"]) - ROOM["wall"]))
     img = room.astype(np.float64)
-    for _, centre, up, (half_a, half_b), radiance in SOFTBOXES:
+    for _, centre, up, (half_a, half_b), radiance in boxes:
         c = np.asarray(centre, float)
         c /= np.linalg.norm(c)
         t1 = np.cross(np.asarray(up, float), c)
@@ -89,8 +92,12 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=ROOT / "scenes" / "lights" / "softboxes.exr")
     p.add_argument("--width", type=int, default=512)
+    p.add_argument("--room", action="store_true",
+                   help="the room alone, no softboxes (default --out scenes/lights/room.exr)")
     args = p.parse_args(argv)
-    img = softbox_map(args.width)
+    if args.room and args.out == ROOT / "scenes" / "lights" / "softboxes.exr":
+        args.out = ROOT / "scenes" / "lights" / "room.exr"
+    img = softbox_map(args.width, () if args.room else SOFTBOXES)
     write_exr(args.out, {"R": img[..., 0], "G": img[..., 1], "B": img[..., 2]},
               header={"fxgen_made_by": "tools/make_softbox_env.py",
                       "fxgen_layout": "lat-long, Mitsuba envmap convention, linear RGB"})

@@ -62,6 +62,10 @@ HAIR_GROUPS: tuple[str, ...] = ("brows", "lashes", "scalp")
 REDNESS_REGIONS: tuple[str, ...] = ("eyes", "nose", "cheeks", "sclera")
 #: Largest skin-relief strength (pores and fine lines; 1 is the scan-based head's default).
 MAX_SKIN_RELIEF = 4.0
+#: The normal lower-lid tear meniscus, mm (clinical meniscometry: 0.2 to 0.4 in normal eyes),
+#: and the most a face's own may be (reflex tearing reaches about 0.7; more is a ``pool`` tear).
+LID_MENISCUS_MM = 0.25
+LID_MENISCUS_MAX_MM = 0.7
 #: Largest magnitude of an identity weight (the modes' weights are N(0, 1): 3 standard
 #: deviations).
 IDENTITY_LIMIT = 3.0
@@ -187,6 +191,12 @@ class FaceSpec(Model):
         Strength of the skin's fine relief (pores and fine lines, a normal map; 0 to
         :data:`MAX_SKIN_RELIEF`); None: the model's default (1 for the ICT head, 0, none, for
         the procedural head and user meshes).
+    lid_meniscus_mm : float
+        The height of the normal tear meniscus along each lower lid (mm; clinical meniscometry
+        gives 0.2 to 0.4 in normal eyes), part of the face: water in both images of a pair,
+        the wet line that makes a living eye. 0: none. A face without eyeballs that its lids
+        wrap (the procedural head, most user meshes) has none. A ``pool`` tear on a side
+        replaces that side's in the with-tear image.
     mesh, landmarks : str or None
         A mesh file of the user's (OBJ, PLY, STL, GLB) and its landmarks file (a relative path
         is from the spec file's folder).
@@ -200,6 +210,7 @@ class FaceSpec(Model):
     skin_tone: Number | None = Field(default=None, ge=0.0, le=1.0)
     redness: Redness = Field(default_factory=Redness)
     skin_relief: Number | None = Field(default=None, ge=0.0, le=MAX_SKIN_RELIEF)
+    lid_meniscus_mm: Number = Field(default=LID_MENISCUS_MM, ge=0.0, le=LID_MENISCUS_MAX_MM)
     mesh: str | None = None
     landmarks: str | None = None
 

@@ -304,7 +304,7 @@ _RESERVED_COLUMNS = frozenset({
     "mean_luminance", "nonfinite_pixels", "dropped_samples", "exposure_ev", "face_luminance",
     "face_luminance_shown", "with_image", "without_image", "tear_pixels", "differing_pixels",
     "mean_abs_diff_in_tear", "mean_abs_diff_around_tear", "max_abs_diff_outside_diff_mask",
-    "flip_mean", "flip_mean_in_tear", "flip_ppd",
+    "flip_mean", "flip_mean_in_tear", "flip_visible_share", "flip_visible_threshold", "flip_ppd",
     # the experiment files' columns (outputs.exports; a test keeps the two lists in step)
     "expressions_code", "face_code", "tear_code", "tears_code", "time_code", "time_s",
     "image", "image_file", "list_name", "list_order", "pair_ids", "stimulus", "source",

@@ -16,10 +16,12 @@ Unknown keys are errors, and every error names the file and the key.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal, Union
 
 from pydantic import Field, TypeAdapter, model_validator
 
+from fxgen.constants import TEAR_CONTACT_ANGLE_DEG
 from fxgen.errors import InputError
 from fxgen.spec._base import (
     Integer, Model, Number, Seed, Vec3, preset_names, preset_path, read_toml, validate,
@@ -202,9 +204,17 @@ class ShedTear(_FxgenTear):
         The route, snapped onto the skin; by default it is traced downhill from
         ``eye_inner_corner_{side}``, nudged toward ``nasolabial_{side}``.
     timing : ShedTiming
-    thickness_mm : float
-        The film's height above the skin along its centre line, 0.02 to 2 mm (the
-        cross-section is a rounded cap, see ``profile_power``).
+    contact_angle_deg : float
+        The angle (degrees, in (0, 180)) at which the water meets the skin along its outline:
+        the cross-section is then the circular arc that meets the skin at that angle (surface
+        tension's shape at a rivulet's width, which is under the capillary length of tears,
+        about 2 mm), so the height follows the local width, ``(w / 2) tan(theta / 2)`` on the
+        centre line. Default :data:`fxgen.constants.TEAR_CONTACT_ANGLE_DEG` (52: tears on skin,
+        from measurements; the sources are there). Above 90 degrees the arc would overhang its
+        footprint: the half-disc is taken (a rivulet that steep breaks into beads).
+    thickness_mm : float, optional
+        Instead of the contact angle, a fixed height above the skin along the centre line,
+        0.02 to 2 mm, with the cross-section of ``profile_power`` (not both).
     edge_height_mm : float
         The film's height at its outline, where it meets the skin (>= 0.02 mm, at most
         ``thickness_mm``): short side walls keep the shell closed and its top outside the skin.
@@ -248,7 +258,8 @@ class ShedTear(_FxgenTear):
     kind: Literal["shed"]
     path: tuple[str | Vec3, ...] | None = None
     timing: ShedTiming = ShedTiming()
-    thickness_mm: Number = Field(default=0.25, ge=0.02, le=2.0)
+    contact_angle_deg: Number = Field(default=TEAR_CONTACT_ANGLE_DEG, gt=0.0, lt=180.0)
+    thickness_mm: Number | None = Field(default=None, ge=0.02, le=2.0)
     edge_height_mm: Number = Field(default=0.03, ge=0.02, le=2.0)
     profile_power: Number = Field(default=1.0, ge=0.25, le=2.0)
     width_mm: Number = Field(default=2.0, gt=0.0, le=20.0)
@@ -269,13 +280,38 @@ class ShedTear(_FxgenTear):
 
     @model_validator(mode="after")
     def _check(self) -> "ShedTear":
-        if self.edge_height_mm > self.thickness_mm:
+        if self.thickness_mm is not None and "contact_angle_deg" in self.model_fields_set:
+            raise ValueError(
+                "give contact_angle_deg (the height follows the width) or thickness_mm (a "
+                "fixed height), not both")
+        if self.thickness_mm is not None and self.edge_height_mm > self.thickness_mm:
             raise ValueError(
                 f"edge_height_mm ({self.edge_height_mm}) must not exceed thickness_mm "
                 f"({self.thickness_mm}): the film is thickest along its centre line")
+        narrow = self.width_mm / 2 * (1.0 - self.width_variation)
+        if self.thickness_mm is None and self.edge_height_mm > self.centre_height_mm(narrow):
+            raise ValueError(
+                f"edge_height_mm ({self.edge_height_mm}) must not exceed the centre height at "
+                f"the narrowest width ({self.centre_height_mm(narrow):.3f} mm at "
+                f"contact_angle_deg = {self.contact_angle_deg}): the film is thickest along its "
+                "centre line")
         if self.path is not None and len(self.path) < 2:
             raise ValueError("path: needs at least two points or landmark names")
         return self
+
+    @property
+    def arc_angle_rad(self) -> float:
+        """The contact angle the cross-section's arc is drawn with (radians): the contact
+        angle, at most 90 degrees (a height field cannot overhang its footprint)."""
+        return math.radians(min(float(self.contact_angle_deg), 90.0))
+
+    def centre_height_mm(self, half_width: float) -> float:
+        """The height on the centre line (mm) where the half-width is ``half_width`` (mm):
+        ``thickness_mm`` if given, else ``half_width tan(theta / 2)`` (the circular arc that
+        meets the skin at the contact angle)."""
+        if self.thickness_mm is not None:
+            return float(self.thickness_mm)
+        return float(half_width) * math.tan(self.arc_angle_rad / 2.0)
 
 
 class MeshTear(Model):

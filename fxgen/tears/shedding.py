@@ -20,17 +20,18 @@ positions, so the tear follows a deforming face):
 2. **Shell.** The bottom surface is the base moved ``embed_depth_mm`` *into* the skin along its
    vertex normals (stretched by 1 / cos of the angle to the vertex's faces, so it is at least
    that deep below each of them where the skin bends); the top surface is the base moved out by
-   the film's height, a rounded rivulet cross-section (:func:`cross_profile`)
-   ``h(d) = h_edge + (thickness_mm - h_edge) (1 - (d / half_width)^2)^p`` (``d`` the distance
-   from the centre line, ``p = profile_power``, default 1: the shallow circular-arc cap of water
-   meeting the skin at a small contact angle, about 25 degrees at the defaults), so the film is
-   ``thickness_mm`` along its centre line and ``edge_height_mm`` at the outline; short side
-   walls join the outlines. Bottom inside and top outside the skin, the walls cross it: water touches the
+   the film's height, a rounded rivulet cross-section (:func:`cross_profile`): by default the
+   circular arc that meets the skin at the contact angle ``contact_angle_deg`` (52 degrees,
+   tears on skin: :data:`fxgen.constants.TEAR_CONTACT_ANGLE_DEG`), so the height follows the
+   local width, ``(w / 2) tan(theta / 2)`` on the centre line (0.46 mm at 2 mm wide); or, with
+   ``thickness_mm``, ``h(d) = h_edge + (thickness_mm - h_edge) (1 - (d / half_width)^2)^p``
+   (``d`` the distance from the centre line, ``p = profile_power``); at least
+   ``edge_height_mm`` at the outline, where short side walls join the outlines. Bottom inside and top outside the skin, the walls cross it: water touches the
    skin with no air gap, so a ray that enters the water meets skin before any water-to-air
    interface under the film (the renderer's ray offset, ~0.01 mm, is well below the default
    0.05 mm embedding).
 3. **Head.** The front end is a bead: the centre-line height rises smoothly to ``head_factor``
-   times ``thickness_mm`` (the dome ``thickness_mm (head_factor - 1)`` is added to the
+   times the centre height at the mean width (the dome ``height (head_factor - 1)`` is added to the
    cross-section), with a C1 dome ``(1 - r^2)^(3/2)`` over an elliptic footprint whose front half
    is the outline's rounded front (radius ``width/2``) and whose back half reaches
    ``head_length_mm`` up the path. The paper extrudes the front and smooths it; the dome is that
@@ -646,15 +647,26 @@ def half_width(spec: ShedTear, sigma: np.ndarray, h: float) -> np.ndarray:
     return w0 * (1.0 + spec.width_variation * width_noise(spec, sc) * fade)
 
 
-def cross_profile(spec: ShedTear, u: np.ndarray) -> np.ndarray:
+def cross_profile(spec: ShedTear, u: np.ndarray, half_width=None) -> np.ndarray:
     """Film height (mm) at relative distance ``u = d / half_width`` from the centre line.
 
-    ``h_edge + (thickness_mm - h_edge) (1 - u^2)^p`` (``u`` clipped to [0, 1]): ``thickness_mm``
-    on the centre line, falling smoothly to ``edge_height_mm`` at the outline.
+    With the contact angle (``thickness_mm`` not given): the circular arc through the outline
+    that meets the skin at ``theta`` (at most 90 degrees, :attr:`ShedTear.arc_angle_rad`),
+    ``a (sqrt(1 / sin^2 theta - u^2) - 1 / tan theta)`` for the local half-width ``a``
+    (``half_width``, mm): ``a tan(theta / 2)`` on the centre line, 0 at the outline; at least
+    ``edge_height_mm`` (the short side walls). With ``thickness_mm``:
+    ``h_edge + (thickness_mm - h_edge) (1 - u^2)^p``. ``u`` is clipped to [0, 1].
     """
     uu = np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
     he = spec.edge_height_mm
-    return he + (spec.thickness_mm - he) * (1.0 - uu * uu) ** spec.profile_power
+    if spec.thickness_mm is not None:
+        return he + (spec.thickness_mm - he) * (1.0 - uu * uu) ** spec.profile_power
+    if half_width is None:
+        raise TypeError("cross_profile: a contact-angle profile needs the local half_width")
+    a = np.asarray(half_width, dtype=np.float64)
+    th = spec.arc_angle_rad
+    arc = a * (np.sqrt(np.maximum(1.0 / np.sin(th) ** 2 - uu * uu, 0.0)) - 1.0 / np.tan(th))
+    return np.maximum(arc, he)
 
 
 def subdivision_edge(spec: ShedTear) -> float:
@@ -794,8 +806,10 @@ def _shedding_tear(face: Face, spec: ShedTear, time: float, *, smooth: bool = Tr
     # Step 2-3: thickness profile with the head bead.
     normals = vertex_normals(bv, bf)
     dist, sigma, lateral = _polyline_coords(bv, pts, nrm, cum)
-    base_height = cross_profile(spec, dist / half_width(spec, sigma, h)) + (
-        spec.thickness_mm * (spec.head_factor - 1.0) * _bead(sigma, lateral, h, hw, spec.head_length_mm)
+    local = half_width(spec, sigma, h)
+    base_height = cross_profile(spec, dist / local, local) + (
+        float(spec.centre_height_mm(hw)) * (spec.head_factor - 1.0)
+        * _bead(sigma, lateral, h, hw, spec.head_length_mm)
     )
     # Step 4: smooth the raises by MLS over the path's 2-d coordinates; never lower.
     if not smooth:  # for tests: the raw raises, before MLS

@@ -292,3 +292,33 @@ def test14_a_drop_fallen_clear_of_the_face_falls_on_until_it_leaves_the_picture(
     FrameSource(face, tears=[drip]).at(clear).check_tears()
     gone = det + np.sqrt(2.0 * d.fall_limit_mm / 9810.0) + 0.01
     assert place_teardrop(face, drip, gone) is None
+
+
+def test10_every_eye_has_its_normal_meniscus_in_both_images(face):
+    """The face's own lid meniscus (``lid_meniscus_mm``, default 0.25 mm) is on both eyes in
+    both images of a pair, closed and outside skin and eye, its height the face's; a ``pool``
+    tear on one side replaces that side's in the with-tear image only; 0 turns them off, and a
+    height beyond the range is refused naming the key."""
+    from fxgen.spec.face import LID_MENISCUS_MM, FaceSpec
+
+    assert FaceSpec().lid_meniscus_mm == LID_MENISCUS_MM
+    src = FrameSource(face, lid_meniscus_mm=LID_MENISCUS_MM)
+    fr = src.at(0.5, tears=False)
+    assert [name for name, _ in fr.lid_menisci(False)] == ["lid_meniscus_l", "lid_meniscus_r"]
+    assert fr.lid_menisci(True) == fr.lid_menisci(False)  # no pool: the same in both
+    for suffix, _, mesh in fr.menisci:
+        _closed(mesh)
+        v = np.asarray(mesh.vertices)
+        assert penetration_depth(face.skin, v).max() <= MAX_TEAR_EMBED_MM
+        assert penetration_depth(face.parts[f"eye_{suffix}.outer"].mesh, v).max() <= MAX_TEAR_EMBED_MM
+    men = meniscus_mesh(face, "l", LID_MENISCUS_MM)
+    mid = len(men.height_mm) // 2
+    assert abs(men.height_mm[mid] - LID_MENISCUS_MM) < 0.02
+    pooled = FrameSource(face, tears=[load_tear("pool_left")], lid_meniscus_mm=LID_MENISCUS_MM)
+    w, o = pooled.at(0.5), pooled.at(0.5, tears=False)
+    assert [n for n, _ in w.lid_menisci(True)] == ["lid_meniscus_r"]
+    assert [n for n, _ in o.lid_menisci(False)] == ["lid_meniscus_l", "lid_meniscus_r"]
+    assert any(name.startswith("pool") for name, _ in w.tears)
+    assert FrameSource(face, lid_meniscus_mm=0.0).at(0.5).menisci == ()
+    with pytest.raises(Exception, match="lid_meniscus_mm"):
+        FaceSpec(lid_meniscus_mm=0.9)

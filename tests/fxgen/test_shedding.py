@@ -26,7 +26,10 @@ from fxgen.spec.tear import DripTear, ShedTear, tear_from_dict
 #: offsets along averaged vertex normals).
 SD_TOL = 2e-3
 
-SPEC = ShedTear(kind="shed", side="left", path_length_mm=30.0, roughness=0.08, seed=3)
+#: A fixed-height rivulet (``thickness_mm``, the parabolic cap of ``profile_power``); the
+#: contact-angle cross-section, the default, has tests of its own (test02c, test02d).
+SPEC = ShedTear(kind="shed", side="left", path_length_mm=30.0, roughness=0.08, seed=3,
+                thickness_mm=0.25)
 TIMES = (0.0, 0.4, 0.8, 1.2)
 
 
@@ -108,6 +111,54 @@ def _profile_data(face, skin, spec, time):
     dist, sigma, _ = _polyline_coords(base, pts, nrm, cum)
     u = dist / half_width(spec, sigma, r.covered_length_mm)
     return r, skin.signed_distance(r.mesh.vertices[nb:]), u, sigma
+
+
+@pytest.mark.parametrize("angle", [20.0, 52.0, 85.0])
+def test02c_height_follows_width_at_the_contact_angle(head, angle):
+    """With a contact angle the cross-section is the circular arc meeting the skin at that
+    angle: on the centre line ``a tan(theta / 2)`` of the local half-width ``a`` (so the height
+    follows the width along the track), near the outline the slope ``tan(theta)``; the shell
+    closed, its bottom inside and its top outside the skin."""
+    face, skin = head
+    spec = ShedTear(kind="shed", side="left", path_length_mm=30.0, roughness=0.0, seed=3,
+                    contact_angle_deg=angle, edge_height_mm=0.02)
+    assert spec.thickness_mm is None
+    r, sd, u, sigma = _profile_data(face, skin, spec, 1.2)
+    a = half_width(spec, sigma, r.covered_length_mm)
+    body = (sigma > 0.5) & (sigma < r.covered_length_mm - spec.head_length_mm - spec.width_mm)
+    th = np.radians(angle)
+    centre = body & (u < 0.05)
+    assert centre.sum() > 20
+    np.testing.assert_allclose(sd[centre], a[centre] * np.tan(th / 2), rtol=0.04, atol=0.01)
+    assert np.ptp(a[centre]) > 0.2 and np.ptp(sd[centre]) > 0.2 * np.tan(th / 2)  # follows w
+    # the profile is the arc through the outline whose slope there is tan(theta): the water
+    # meets the skin at the contact angle
+    uu = np.array([0.0, 0.2, 0.5, 0.8, 1.0 - 1e-7, 1.0])
+    hh = cross_profile(spec.model_copy(update={"edge_height_mm": 0.02}), uu, 1.0)
+    R = 1.0 / np.sin(th)  # the arc's radius for a = 1, its centre R cos(theta) under the skin
+    np.testing.assert_allclose(np.hypot(uu[:4], hh[:4] + R * np.cos(th)), R, rtol=1e-9)
+    slope = (np.sqrt(R**2 - uu[4] ** 2) - np.sqrt(R**2 - 1.0)) / 1e-7
+    assert abs(slope / np.tan(th) - 1.0) < 1e-3
+    assert hh[-1] == 0.02  # the short side wall at the outline
+    m, nb = r.mesh, r.n_base
+    assert m.is_watertight and m.volume > 0
+    full = skin.signed_distance(m.vertices)
+    assert full[:nb].max() < 0 and full[nb:].min() >= spec.edge_height_mm - SD_TOL
+
+
+def test02d_contact_angle_input():
+    """A contact angle outside (0, 180) degrees, or one given with a fixed thickness, is
+    refused naming the key."""
+    for bad in (0.0, 180.0, -5.0, 200.0):
+        with pytest.raises(InputError, match="contact_angle_deg"):
+            tear_from_dict({"kind": "shed", "contact_angle_deg": bad})
+    with pytest.raises(InputError, match="not both"):
+        tear_from_dict({"kind": "shed", "contact_angle_deg": 40.0, "thickness_mm": 0.3})
+    # the default: tears on skin by Zisman's rule from the cited surface tensions
+    from fxgen.constants import TEAR_CONTACT_ANGLE_DEG, tear_on_skin_contact_angle_deg
+
+    assert ShedTear(kind="shed").contact_angle_deg == TEAR_CONTACT_ANGLE_DEG
+    assert 45.0 < tear_on_skin_contact_angle_deg() < 60.0
 
 
 def test02b_cross_section_profile(head):

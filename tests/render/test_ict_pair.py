@@ -40,6 +40,25 @@ def test01_the_half_away_from_the_tear_is_bit_identical(pair):
 
 
 @pytest.mark.slow
+def test01b_both_images_hold_the_lid_menisci(pair):
+    """The face's own lid menisci are water in the scenes of both images (the identical half
+    above holds the right eye's), and no part of the tear mask."""
+    from cli.jobs import FaceCache
+    from fxgen.frames import FrameSource
+    from render.pair import Renderer
+
+    stim, _ = pair
+    frame = FrameSource.for_stimulus(stim, FaceCache(None).get(stim)).at(0.6)
+    renderer = Renderer(stim, pairs=True)
+    for with_tear in (True, False):
+        keys = {s.key: s for s in renderer.shape_specs(frame, with_tear=with_tear)}
+        for side in ("l", "r"):
+            spec = keys[f"face_lid_meniscus_{side}"]
+            assert spec.bsdf["type"] == "dielectric" and len(spec.faces) > 100
+        assert not any(k.startswith("tear_lid") for k in keys)
+
+
+@pytest.mark.slow
 def test02_intensity_zero_renders_the_neutral_face(variant, tmp_path):
     base = dict(face={"seed": 3}, times=(1.0,), render=TINY, seed=5)
     zero = resolve(StimulusSpec(expressions=({"preset": "smile", "intensity": 0.0},), **base))
