@@ -251,6 +251,22 @@ class ShedTear(_FxgenTear):
         Weight of the pull toward ``nasolabial_{side}`` while tracing (0 = steepest descent).
     uphill_tolerance_mm : float
         A path may rise at most this much anywhere.
+    drain_after_s : float or None
+        Seconds after onset at which the eye stops feeding the rivulet (None: it never does):
+        from then on its tail runs down the path at ``drain_mm_s``, the water flowing on ahead
+        of it, and behind the tail the track stays wet (glossy) with beads of water left where
+        the rivulet was widest (the bulges of its width).
+    drain_mm_s : float
+        How fast the tail runs down, mm/s.
+    bead_fraction : float
+        A bead's contact radius as a fraction of the rivulet's local half-width where it is
+        left (0 to 1; 0: no beads); it meets the skin at the contact angle, a spherical cap.
+    drop_inflow_mm3_s : float
+        Once the rivulet's head has reached the end of its path (the jaw line, where a traced
+        path leaves the face's underside), the water it brings gathers there as a drop at this
+        rate (mm^3/s; 0: no drop), until the drop's weight beats surface tension (Tate's law,
+        :func:`fxgen.tears.shedding.jaw_drop_volume`) and it falls; the next one gathers.
+        Inflow stops when a draining rivulet's tail reaches the end.
     seed : int
         Seed of the noise.
     """
@@ -276,6 +292,10 @@ class ShedTear(_FxgenTear):
     path_length_mm: Number = Field(default=80.0, gt=0.0, le=500.0)
     nudge: Number = Field(default=1.0, ge=0.0, le=100.0)
     uphill_tolerance_mm: Number = Field(default=0.5, ge=0.0, le=50.0)
+    drain_after_s: Number | None = Field(default=None, ge=0.0)
+    drain_mm_s: Number = Field(default=12.0, gt=0.0, le=1000.0)
+    bead_fraction: Number = Field(default=0.55, ge=0.0, le=1.0)
+    drop_inflow_mm3_s: Number = Field(default=4.0, ge=0.0, le=1000.0)
     seed: Seed = 0
 
     @model_validator(mode="after")
@@ -298,6 +318,14 @@ class ShedTear(_FxgenTear):
         if self.path is not None and len(self.path) < 2:
             raise ValueError("path: needs at least two points or landmark names")
         return self
+
+    def tail_at(self, time: float) -> float:
+        """Where the rivulet's tail is on its path at ``time`` (mm of arc length): 0 until
+        ``drain_after_s`` after onset, then running down at ``drain_mm_s``."""
+        if self.drain_after_s is None:
+            return 0.0
+        since = float(time) - self.timing.onset - float(self.drain_after_s)
+        return max(since, 0.0) * float(self.drain_mm_s)
 
     @property
     def arc_angle_rad(self) -> float:

@@ -120,6 +120,10 @@ def tears_at(face: Face, specs, time: float) -> tuple[list[tuple[str, trimesh.Tr
             result = shedding_tear(face, spec, time, start=start)
             mesh, w = result.mesh, result.wetness
             active = spec.timing.active(time)
+            if result.beads:
+                out.append((f"{name}_beads", result.beads_mesh))
+            if result.drop is not None:
+                out.append((f"{name}_drop", result.drop))
         elif isinstance(spec, DripTear):
             mesh = place_teardrop(face, spec, time, margin_at=at)
             w = drip_wetness(face, spec, time, margin_at=at)

@@ -74,6 +74,13 @@ from fxgen.spec.tear import ShedTear
 
 __all__ = [
     "PATH_STEP_MM",
+    "cap_angle",
+    "cap_volume",
+    "jaw_drop",
+    "jaw_drop_state",
+    "jaw_drop_volume",
+    "bead_radius",
+    "bead_sites",
     "cross_profile",
     "half_width",
     "subdivision_edge",
@@ -148,6 +155,13 @@ class ShedResult:
         Per skin vertex, in [0, 1] (see :func:`shed_wetness`).
     n_base : int
         Vertices of the base surface (half the mesh's vertices).
+    tail_mm : float
+        Where the rivulet begins on the path: 0 while the eye feeds it; after
+        ``drain_after_s`` its tail runs down (:meth:`fxgen.spec.tear.ShedTear.tail_at`).
+    beads : tuple of (float, trimesh.Trimesh)
+        The beads it has left behind its tail (arc length, closed water cap).
+    drop : trimesh.Trimesh or None
+        The drop at the path's end (:func:`jaw_drop`): hanging, and the last that fell.
     """
 
     mesh: trimesh.Trimesh
@@ -156,6 +170,16 @@ class ShedResult:
     path_length_mm: float
     wetness: np.ndarray
     n_base: int = 0
+    tail_mm: float = 0.0
+    beads: tuple = ()
+    drop: trimesh.Trimesh | None = None
+
+    @property
+    def beads_mesh(self) -> trimesh.Trimesh | None:
+        """The beads as one mesh (closed components), or None."""
+        if not self.beads:
+            return None
+        return trimesh.util.concatenate([m for _, m in self.beads])
 
 
 # --------------------------------------------------------------------------------------- path
@@ -366,6 +390,20 @@ def _truncate(path: TearPath, h: float):
         nrm = np.vstack([nrm, path.normals[k - 1]])
         c = np.r_[c, h]
     return pts, nrm, c
+
+
+def _segment(path: TearPath, lo: float, hi: float):
+    """Points, normals, cumulative length (path arc length) of the path between ``lo`` and
+    ``hi`` mm (at least one point)."""
+    pts, nrm, cum = _truncate(path, hi)
+    if lo <= 0.0:
+        return pts, nrm, cum
+    k = int(np.searchsorted(cum, lo, side="right"))
+    if k >= len(cum):
+        return pts[-1:], nrm[-1:], cum[-1:]
+    f = (lo - cum[k - 1]) / max(cum[k] - cum[k - 1], 1e-12)
+    first = pts[k - 1] + f * (pts[k] - pts[k - 1])
+    return (np.vstack([first, pts[k:]]), np.vstack([nrm[k - 1], nrm[k:]]), np.r_[lo, cum[k:]])
 
 
 def _polyline_coords(x: np.ndarray, pts: np.ndarray, nrm: np.ndarray, cum: np.ndarray):
@@ -686,6 +724,43 @@ def _bead(sigma, lateral, h, half_width, head_length):
     return np.clip(1.0 - r2, 0.0, 1.0) ** 1.5
 
 
+def bead_sites(spec: ShedTear, length: float) -> np.ndarray:
+    """Arc lengths (mm) along a path of ``length`` mm where a draining rivulet leaves beads:
+    the bulges of its width (the local maxima of :func:`width_noise`, the wide places where
+    skin roughness held the most water), at least a bead's diameter from the path's ends."""
+    if spec.bead_fraction <= 0.0 or length <= 0.0:
+        return np.zeros(0)
+    step = min(0.1, spec.width_wavelength_mm / 50.0)
+    x = np.arange(0.0, length + step, step)
+    n = width_noise(spec, x)
+    peak = np.flatnonzero((n[1:-1] > n[:-2]) & (n[1:-1] >= n[2:])) + 1
+    margin = spec.width_mm * (1.0 + spec.width_variation)
+    sites = x[peak]
+    return sites[(sites > margin) & (sites < length - margin)]
+
+
+def bead_radius(spec: ShedTear, sigma) -> np.ndarray:
+    """A bead's contact radius (mm) at arc length ``sigma``: ``bead_fraction`` of the rivulet's
+    local half-width there (the full-grown one, :func:`half_width` far behind the head)."""
+    w0 = spec.width_mm / 2
+    return spec.bead_fraction * w0 * (1.0 + spec.width_variation * width_noise(spec, np.asarray(sigma, float)))
+
+
+def _beads(face: Face, spec: ShedTear, path: TearPath, tail: float, h: float) -> tuple:
+    """The beads the rivulet has left behind its tail (``[0, tail]`` of the path), each a
+    closed cap of water meeting the skin at the contact angle: ((sigma, mesh), ...)."""
+    sites = bead_sites(spec, h)
+    out = []
+    for sigma in sites[sites < tail]:
+        a = float(bead_radius(spec, sigma))
+        pts, nrm, cum = _segment(path, float(sigma), float(sigma))
+        pts, nrm, cum = pts[:1], nrm[:1], cum[:1]
+        mesh, _ = _shell(face, spec, pts, nrm, cum, lambda sg, a=a: np.full(np.shape(sg), a),
+                         None, a, min(subdivision_edge(spec), a / 4.0), bumps=False)
+        out.append((float(sigma), mesh))
+    return tuple(out)
+
+
 def _offset_stretch(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """1 / min over a vertex's faces of cos(vertex normal, face normal), at most :data:`_MAX_STRETCH`.
 
@@ -772,9 +847,29 @@ def _shedding_tear(face: Face, spec: ShedTear, time: float, *, smooth: bool = Tr
     h = float(np.clip(spec.timing.covered_length(time), 0.0, path.length))
     hw = spec.width_mm / 2  # mean half-width (the head bead's)
     hw_max = hw * (1.0 + spec.width_variation)
-    edge = subdivision_edge(spec)
-    pts, nrm, cum = _truncate(path, h)
 
+    tail = min(spec.tail_at(time), h)
+    if tail < h:
+        pts, nrm, cum = _segment(path, tail, h)
+        mesh, nb = _shell(face, spec, pts, nrm, cum, lambda sg: half_width(spec, sg, h),
+                          lambda sg, lat: float(spec.centre_height_mm(hw)) * (spec.head_factor - 1.0)
+                          * _bead(sg, lat, h, hw, spec.head_length_mm),
+                          hw_max, subdivision_edge(spec), smooth=smooth, bumps=True)
+    else:
+        mesh, nb = _empty_mesh(), 0
+    beads = _beads(face, spec, path, tail, h)
+    drop = jaw_drop(face, spec, path, time) if spec.drop_inflow_mm3_s > 0 else None
+    wet = shed_wetness(face, spec, path, h)
+    log.debug("shedding tear %s: h=%.2f mm (tail %.2f), %d base vertices, %d beads", spec.label,
+              h, tail, nb, len(beads))
+    return ShedResult(mesh, h, path.points, path.length, wet, nb, tail, beads, drop)
+
+
+def _shell(face, spec, pts, nrm, cum, hw_fn, dome_fn, hw_max, edge, *, smooth=True,
+           bumps=True):
+    """The closed water shell over the skin within ``hw_fn(sigma)`` of the polyline ``pts``
+    (module steps 1 to 4): (mesh, base vertex count). ``dome_fn(sigma, lateral)``: height added
+    to the cross-section (the head bead), or None."""
     # Step 1: extract the skin faces near the covered path, subdivide, cut along the outline.
     verts = np.asarray(face.skin.vertices, dtype=np.float64)
     faces = np.asarray(face.skin.faces, dtype=np.int64)
@@ -794,7 +889,7 @@ def _shedding_tear(face: Face, spec: ShedTear, time: float, *, smooth: bool = Tr
     raise_ = np.where(chosen, amount, 0.0)
 
     dist, sig, _ = _polyline_coords(sv, pts, nrm, cum)
-    field = dist - half_width(spec, sig, h)
+    field = dist - hw_fn(sig)
     delta = 0.1 * edge  # a tenth of the target edge
     field = np.where(np.abs(field) < delta, -delta, field)  # no slivers: outline moves <= delta
     bv, bf, battr = _clip(sv, sf, field, raise_[:, None])
@@ -806,13 +901,14 @@ def _shedding_tear(face: Face, spec: ShedTear, time: float, *, smooth: bool = Tr
     # Step 2-3: thickness profile with the head bead.
     normals = vertex_normals(bv, bf)
     dist, sigma, lateral = _polyline_coords(bv, pts, nrm, cum)
-    local = half_width(spec, sigma, h)
-    base_height = cross_profile(spec, dist / local, local) + (
-        float(spec.centre_height_mm(hw)) * (spec.head_factor - 1.0)
-        * _bead(sigma, lateral, h, hw, spec.head_length_mm)
-    )
+    local = hw_fn(sigma)
+    base_height = cross_profile(spec, dist / local, local)
+    if dome_fn is not None:
+        base_height = base_height + dome_fn(sigma, lateral)
     # Step 4: smooth the raises by MLS over the path's 2-d coordinates; never lower.
-    if not smooth:  # for tests: the raw raises, before MLS
+    if not bumps:
+        bumps = np.zeros(nb)
+    elif not smooth:  # for tests: the raw raises, before MLS
         bumps = raise_
     elif spec.roughness > 0 and spec.bump_height_mm > 0 and np.any(raise_ > 0):
         uv = np.stack([sigma, lateral], axis=1)
@@ -836,6 +932,163 @@ def _shedding_tear(face: Face, spec: ShedTear, time: float, *, smooth: bool = Tr
     all_faces = np.vstack([bf[:, ::-1], bf + nb, walls])
     _check_closed(all_faces)
     mesh = trimesh.Trimesh(vertices=np.vstack([bottom, top]), faces=all_faces, process=False)
-    wet = shed_wetness(face, spec, path, h)
-    log.debug("shedding tear %s: h=%.2f mm, %d base vertices", spec.label, h, nb)
-    return ShedResult(mesh, h, path.points, path.length, wet, nb)
+    return mesh, nb
+
+
+
+# ------------------------------------------------------------------------------- the jaw drop
+
+#: Harkins and Brown's correction to Tate's law: the share of the ideal volume
+#: ``2 pi a gamma / (rho g)`` a pendant drop has when it breaks off (about 0.6).
+HARKINS_BROWN: float = 0.6
+#: Density of tears, mg/mm^3 (water).
+TEAR_DENSITY_MG_MM3: float = 1.0
+#: Rings and segments of a jaw drop's mesh.
+_DROP_RINGS, _DROP_SEGMENTS = 16, 32
+
+
+def jaw_drop_volume(spec: ShedTear) -> float:
+    """The volume (mm^3) at which a drop pinned on a circle of radius ``a = width_mm / 2``
+    falls: Tate's law with Harkins and Brown's factor, ``0.6 * 2 pi a gamma / (rho g)``, gamma
+    the tears' surface tension (:data:`fxgen.constants.TEAR_SURFACE_TENSION`). About 25 mm^3
+    for a 3 mm rivulet (a sphere 3.6 mm across)."""
+    from fxgen.constants import TEAR_SURFACE_TENSION
+    from fxgen.tears.teardrop import GRAVITY_MM_S2
+
+    a = spec.width_mm / 2.0
+    gamma = TEAR_SURFACE_TENSION * 1000.0  # mN/m = g/s^2 -> mg/s^2
+    return HARKINS_BROWN * 2.0 * np.pi * a * gamma / (TEAR_DENSITY_MG_MM3 * GRAVITY_MM_S2)
+
+
+def cap_volume(a: float, theta: float) -> float:
+    """Volume of a spherical cap on a plane with contact radius ``a`` and contact angle
+    ``theta`` (radians, in (0, pi)): ``pi a^3 (2 + cos) (1 - cos)^2 / (3 sin^3)``."""
+    c, s = np.cos(theta), np.sin(theta)
+    return float(np.pi * a**3 * (2.0 + c) * (1.0 - c) ** 2 / (3.0 * s**3))
+
+
+def cap_angle(a: float, volume: float) -> float:
+    """The contact angle (radians) of the cap of ``volume`` on a circle of radius ``a``
+    (bisection of :func:`cap_volume`, which rises from 0 to infinity over (0, pi))."""
+    lo, hi = 1e-6, np.pi - 1e-6
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if cap_volume(a, mid) < volume:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _arrival_time(spec: ShedTear, length: float) -> float | None:
+    """When the rivulet's head reaches the path's end (animation seconds), or None never."""
+    tm = spec.timing
+    if tm.c <= 0.0:
+        return None if tm.s < length else float(tm.onset)
+    paper = max((length - tm.s) / tm.c, tm.t0)
+    return float(tm.onset + (paper - tm.t0) / tm.rate)
+
+
+def jaw_drop_state(spec: ShedTear, length: float, time: float):
+    """(hanging volume mm^3, [(seconds since it fell, volume), ...] of the drops that fell)
+    at ``time`` for a path ``length`` mm long: water gathers at the end at
+    ``drop_inflow_mm3_s`` from the head's arrival (until a draining tail gets there), and each
+    time the hanging volume reaches :func:`jaw_drop_volume` a drop of that volume falls."""
+    arrive = _arrival_time(spec, length)
+    q = float(spec.drop_inflow_mm3_s)
+    if arrive is None or q <= 0.0 or time <= arrive:
+        return 0.0, []
+    stop = np.inf
+    if spec.drain_after_s is not None:
+        stop = spec.timing.onset + float(spec.drain_after_s) + length / float(spec.drain_mm_s)
+    gathered = q * (min(float(time), stop) - arrive)
+    if gathered <= 0.0:
+        return 0.0, []
+    vmax = jaw_drop_volume(spec)
+    n = int(np.floor(gathered / vmax))
+    fell = [(float(time) - (arrive + (k + 1) * vmax / q), vmax) for k in range(n)]
+    return gathered - n * vmax, fell
+
+
+def _cap_mesh(centre_on_skin, normal, a, theta, embed):
+    """A closed spherical cap of contact radius ``a`` and contact angle ``theta`` on the plane
+    through ``centre_on_skin`` normal to ``normal``; its base disc ``embed`` mm inside."""
+    n = normal / np.linalg.norm(normal)
+    t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(n, t1)
+    R = a / np.sin(theta)
+    zc = -R * np.cos(theta)  # the sphere's centre along n
+    psi = np.linspace(0.0, theta, _DROP_RINGS + 1)[1:]  # from the apex down to the contact ring
+    phi = np.linspace(0.0, 2 * np.pi, _DROP_SEGMENTS, endpoint=False)
+    rr = R * np.sin(psi)[:, None]
+    zz = (zc + R * np.cos(psi))[:, None] + 0.0 * phi[None, :]
+    ring = (rr[..., None] * (np.cos(phi)[None, :, None] * t1 + np.sin(phi)[None, :, None] * t2)
+            + zz[..., None] * n)
+    apex = np.array([zc + R]) * n
+    base = ring[-1] - embed * n  # the contact ring moved into the skin
+    bottom = -embed * n
+    v = np.vstack([apex[None], ring.reshape(-1, 3), base, bottom[None]]) + centre_on_skin
+    S = _DROP_SEGMENTS
+    faces = []
+    j = np.arange(S)
+    jn = (j + 1) % S
+    faces.append(np.stack([np.zeros(S, int), 1 + j, 1 + jn], axis=1))
+    for r in range(_DROP_RINGS - 1):
+        a0, b0 = 1 + r * S, 1 + (r + 1) * S
+        faces.append(np.stack([a0 + j, b0 + j, b0 + jn], axis=1))
+        faces.append(np.stack([a0 + j, b0 + jn, a0 + jn], axis=1))
+    last, bs = 1 + (_DROP_RINGS - 1) * S, 1 + _DROP_RINGS * S
+    faces.append(np.stack([last + j, bs + j, bs + jn], axis=1))
+    faces.append(np.stack([last + j, bs + jn, last + jn], axis=1))
+    centre = len(v) - 1
+    faces.append(np.stack([bs + jn, bs + j, np.full(S, centre)], axis=1))
+    return trimesh.Trimesh(vertices=v, faces=np.vstack(faces), process=False)
+
+
+def jaw_drop(face: Face, spec: ShedTear, path: TearPath, time: float) -> trimesh.Trimesh | None:
+    """The drop at the end of the path at ``time`` (:func:`jaw_drop_state`): the hanging one,
+    a spherical cap pinned on a circle of the rivulet's half-width (its contact angle growing
+    with its volume, past 90 degrees as it hangs), and the last one that fell, a sphere of its
+    volume falling freely from where it hung, until it has fallen ``FALL_LIMIT_MM``; None when
+    there is neither."""
+    from fxgen.tears.teardrop import GRAVITY_MM_S2
+
+    hanging, fell = jaw_drop_state(spec, path.length, time)
+    end, n = path.points[-1], path.normals[-1] / np.linalg.norm(path.normals[-1])
+    a = spec.width_mm / 2.0
+    parts = []
+    if hanging > 1e-3:
+        parts.append(_cap_mesh(end, n, a, cap_angle(a, hanging), spec.embed_depth_mm))
+    falling = [(tau, vol) for tau, vol in fell if 0.5 * GRAVITY_MM_S2 * tau * tau < FALL_LIMIT_MM]
+    if falling:
+        tau, vol = falling[-1]
+        r = (3.0 * vol / (4.0 * np.pi)) ** (1.0 / 3.0)
+        sphere = trimesh.creation.icosphere(subdivisions=3, radius=r)
+        # from where it hung (a sphere of its volume touching the skin at the path's end),
+        # falling freely along world -y; gone where it would meet the skin below
+        centre = end + n * (r + spec.embed_depth_mm) - np.array(
+            [0.0, 0.5 * GRAVITY_MM_S2 * tau * tau, 0.0])
+        verts = sphere.vertices + centre
+        if _clear_of_skin(face, verts):
+            parts.append(trimesh.Trimesh(verts, sphere.faces, process=False))
+    if not parts:
+        return None
+    return trimesh.util.concatenate(parts) if len(parts) > 1 else parts[0]
+
+
+#: A fallen drop is gone once it has fallen this far, mm (out of any portrait).
+FALL_LIMIT_MM: float = 300.0
+
+
+def _clear_of_skin(face: Face, verts: np.ndarray) -> bool:
+    """Whether every point of ``verts`` lies outside the skin (by signed distance)."""
+    skin_v = np.asarray(face.skin.vertices, dtype=np.float64)
+    lo, hi = verts.min(axis=0) - 5.0, verts.max(axis=0) + 5.0
+    box = crop_faces(skin_v, face.skin.faces, lo, hi)
+    if len(box) == 0:
+        return True
+    patch = SkinPatch(skin_v, face.skin.faces, box)
+    cp, dist, tri, bary = patch.closest(verts)
+    nrm = patch.normal_at(tri, bary)
+    return bool(np.all(np.einsum("qd,qd->q", verts - cp, nrm) > 0.0))

@@ -425,3 +425,87 @@ def test12_path_traced_once_on_the_rest_face_and_carried_with_the_skin(head, mon
     again = ellipsoid_head(6)  # a fresh face, asked in the other order: the same answer
     assert np.array_equal(tear_path(again, SPEC).points, rest.points)
     assert np.allclose(tear_path(again.with_skin_vertices(v + shift), SPEC).points, first.points, atol=0)
+
+
+def test16_a_draining_rivulet_leaves_beads_and_a_wet_track(head):
+    """After ``drain_after_s`` the rivulet's tail runs down at ``drain_mm_s``; behind it beads
+    of water stay at the bulges of the width, each a closed cap meeting the skin at the contact
+    angle (its top ``a tan(theta / 2)`` over the skin) outside the skin, and the whole covered
+    track stays wet; from frame to frame the beads stay where they were left."""
+    from fxgen.tears.shedding import bead_radius, bead_sites
+
+    face, skin = head
+    spec = ShedTear(kind="shed", side="left", path_length_mm=30.0, roughness=0.0, seed=3,
+                    width_variation=0.4, width_wavelength_mm=5.0, drain_after_s=0.4,
+                    drain_mm_s=20.0, timing={"c": 30.0})
+    before = shedding_tear(face, spec, 0.4)
+    assert before.tail_mm == 0.0 and before.beads == ()
+    r = shedding_tear(face, spec, 1.2)
+    assert abs(r.tail_mm - 16.0) < 1e-9 and r.covered_length_mm > r.tail_mm
+    sites = bead_sites(spec, r.covered_length_mm)
+    assert len(r.beads) == int((sites < r.tail_mm).sum()) >= 2
+    th = np.radians(spec.contact_angle_deg)
+    for sigma, mesh in r.beads:
+        assert mesh.is_watertight and mesh.volume > 0 and _edges_twice(mesh.faces)
+        sd = skin.signed_distance(mesh.vertices)
+        a = float(bead_radius(spec, sigma))
+        assert sd.max() == pytest.approx(a * np.tan(th / 2), rel=0.05)
+        assert sd.min() >= -spec.embed_depth_mm - SD_TOL
+    # the rivulet itself starts at the tail now
+    m = r.mesh
+    _, sig, _ = _polyline_coords(np.asarray(m.vertices), *_truncate(tear_path(face, spec), r.covered_length_mm))
+    assert sig.min() > r.tail_mm - spec.width_mm
+    # the track stays wet behind the tail: the skin the rivulet covered is as wet as before
+    assert r.wetness.sum() >= before.wetness.sum()
+    later = shedding_tear(face, spec, 1.3)
+    same = [s for s, _ in later.beads if s in dict(r.beads)]
+    assert len(same) == len(r.beads)
+    for s_, mesh in r.beads:
+        np.testing.assert_allclose(dict(later.beads)[s_].vertices, mesh.vertices)
+    # drained past its end: beads only
+    gone = shedding_tear(face, spec, 3.0)
+    assert len(gone.mesh.faces) == 0 and len(gone.beads) >= len(r.beads)
+    with pytest.raises(InputError, match="bead_fraction"):
+        tear_from_dict({"kind": "shed", "bead_fraction": -0.1})
+
+
+def test17_a_drop_gathers_at_the_jaw_hangs_and_falls(head):
+    """Once the head reaches the path's end the water gathers there as a drop at
+    ``drop_inflow_mm3_s``: its mesh's volume is the water that came, to a percent, until it
+    reaches Tate's volume (with Harkins and Brown's factor) and falls; the falling drop keeps
+    its volume and moves down as g t^2 / 2; every drop mesh is closed, its cap outside the
+    skin."""
+    from fxgen.tears.shedding import _arrival_time, jaw_drop_volume
+
+    face, skin = head
+    spec = ShedTear(kind="shed", side="left", path_length_mm=30.0, roughness=0.0, seed=3,
+                    width_mm=3.0, drop_inflow_mm3_s=10.0)
+    length = tear_path(face, spec).length
+    arrive = _arrival_time(spec, length)
+    vmax = jaw_drop_volume(spec)
+    assert 20.0 < vmax < 30.0  # 0.6 * 2 pi a gamma / (rho g), a = 1.5 mm, gamma = 44 mN/m
+    assert shedding_tear(face, spec, arrive - 0.05).drop is None
+    vols = []
+    for dt in (0.3, 1.0, 2.0):
+        drop = shedding_tear(face, spec, arrive + dt).drop
+        assert drop.is_watertight and drop.volume > 0 and _edges_twice(drop.faces)
+        slab = np.pi * 1.5**2 * spec.embed_depth_mm  # the base disc's depth in the skin
+        assert drop.volume == pytest.approx(10.0 * dt + slab, rel=0.03, abs=0.05)
+        vols.append(drop.volume)
+        sd = skin.signed_distance(drop.vertices)
+        assert sd.min() >= -spec.embed_depth_mm - SD_TOL  # only the base disc inside
+    assert vols == sorted(vols)
+    t_fall = arrive + vmax / 10.0
+    for tau in (0.02, 0.05):
+        r = shedding_tear(face, spec, t_fall + tau)
+        parts = r.drop.split(only_watertight=True)
+        falling = max(parts, key=lambda m: -m.centroid[1])  # the lower one
+        assert falling.volume == pytest.approx(vmax, rel=0.02)
+        assert falling is not None
+    a = shedding_tear(face, spec, t_fall + 0.02).drop.split(only_watertight=True)
+    b = shedding_tear(face, spec, t_fall + 0.05).drop.split(only_watertight=True)
+    ya = min(m.centroid[1] for m in a)
+    yb = min(m.centroid[1] for m in b)
+    assert (ya - yb) == pytest.approx(0.5 * 9810.0 * (0.05**2 - 0.02**2), rel=0.05)
+    with pytest.raises(InputError, match="drop_inflow_mm3_s"):
+        tear_from_dict({"kind": "shed", "drop_inflow_mm3_s": -1.0})
