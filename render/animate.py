@@ -26,7 +26,7 @@ import numpy as np
 
 from fxgen.errors import InputError
 from render.pair import Renderer, render_image
-from render.scene import load_scene, tear_key
+from render.scene import load_scene, meniscus_key, tear_key
 
 __all__ = ["MODES", "AnimationScene"]
 
@@ -60,7 +60,8 @@ class AnimationScene:
         s1 = _time.perf_counter()
         self.scene = load_scene(scene_dict)
         self.params = None
-        self.tear_names = tuple(name for name, _ in frame.tears)
+        self.tear_names = tuple(name for name, _ in frame.tears) + tuple(
+            name for name, _ in frame.lid_menisci(True))
         self.upload_s, self.update_s = s1 - s0, _time.perf_counter() - s1
 
     def update(self, frame) -> bool:
@@ -70,7 +71,8 @@ class AnimationScene:
         from render.hair import set_scene_hair
         from render.mesh_adapter import set_scene_geometry
 
-        names = tuple(name for name, _ in frame.tears)
+        names = tuple(name for name, _ in frame.tears) + tuple(
+            name for name, _ in frame.lid_menisci(True))
         self.rebuilt = self.scene is None or self.mode == "rebuild" or names != self.tear_names
         start = _time.perf_counter()
         attrs = parts = None
@@ -106,7 +108,10 @@ class AnimationScene:
                 if part.material not in UNRENDERED_PART_MATERIALS:
                     set_scene_geometry(self.params, "part_" + name.replace(".", "_"),
                                        part.mesh.vertices, update=False)
-        for spec in self.renderer.hair_specs(frame):  # hair rides on the skin, same curves
+        for name, mesh in frame.lid_menisci(True):  # the face's own lid menisci move with it
+            set_scene_geometry(self.params, meniscus_key(name), mesh.vertices, mesh.faces,
+                               mesh.vertex_normals, update=False)
+        for spec in self.renderer.hair_specs(frame, with_tear=True):  # hair rides on the skin
             set_scene_hair(self.params, spec, update=False)
         mid = _time.perf_counter()
         self.params.update()

@@ -243,7 +243,7 @@ def cycles_scene(renderer, frame, *, with_tear: bool = True) -> tuple[dict, dict
                                                                  f"{s.key}.interior"),
              "see_through": _see_through(s.bsdf)}
         scene["meshes"].append(m)
-    for h in renderer.hair_specs(frame):
+    for h in renderer.hair_specs(frame, with_tear=with_tear):
         pts, keys = bspline_keys(h.control_points, h.counts)
         scene["curves"].append({"name": h.key, "points": arrays.add(h.key + "_p", pts),
                                 "keys": arrays.add(h.key + "_k", keys, np.int32),

@@ -228,7 +228,7 @@ def stimulus_scene_files(renderer, frame, *, with_tear: bool = True):
     # the mitsuba command line renders the whole spp in one call (fxgen's passes are its own)
     scene["sensor"]["sampler"]["sample_count"] = int(stim.settings.spp)
     return scene_files(scene, renderer.shape_specs(frame, with_tear=with_tear),
-                       renderer.hair_specs(frame))
+                       renderer.hair_specs(frame, with_tear=with_tear))
 
 
 def mitsuba_cli() -> list[str]:

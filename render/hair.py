@@ -41,6 +41,7 @@ __all__ = [
     "hair_bsdf",
     "hair_specs",
     "set_scene_hair",
+    "wet_lash_specs",
 ]
 
 #: Scene keys (and shape ids) of hair shapes start with this.
@@ -184,3 +185,98 @@ def set_scene_hair(params, spec: HairSpec, *, update: bool = True) -> None:
     _write_points(params, f"{spec.key}.", spec)
     if update:
         params.update()
+
+
+# --- Wet lashes ------------------------------------------------------------------------------
+#
+# Where a tear-filled eye (a ``pool`` tear) floods its lower lid margin the lower lashes of that
+# eye are wet: a water film makes a hair darker (light no longer scatters at its rough cuticle
+# in air: more enters the fibre and is absorbed) and glossier (the film's smooth surface), and
+# surface tension pulls neighbouring wet lashes together into clumps, tip first. fxgen renders
+# them as their own group, ``lashes_wet``, in the with-tear image only: the lower lashes of the
+# pool's side (roots within :data:`WET_ROOT_REACH_MM` of that lid's lash root line, decided on
+# the rest face so that the same lashes are wet in every frame), with pigment times
+# :data:`WET_DARKEN`, lobe roughness :data:`WET_LONGITUDINAL_ROUGHNESS`, and each run of
+# :data:`CLUMP_SIZE` neighbours pulled toward its mean, by :data:`CLUMP_PULL` at the tip,
+# falling as ``w^1.5`` to 0 at the root.
+
+#: A lower lash is on the flooded margin when its root lies this close to the lid's root line.
+WET_ROOT_REACH_MM = 0.6
+#: Wet hair's eumelanin factor (darker) and lobe roughnesses (glossier than the dry 0.3).
+WET_DARKEN = 1.6
+WET_LONGITUDINAL_ROUGHNESS = 0.15
+WET_AZIMUTHAL_ROUGHNESS = 0.25
+#: Lashes a clump, and how far the tips move to the clump's mean (1: all to one point).
+CLUMP_SIZE = 4
+CLUMP_PULL = 0.7
+
+
+def _wet_lash_strands(rest_face, sides) -> np.ndarray:
+    """Indices (into the lashes group's strands) of the lower lashes of eyes ``sides`` on
+    ``rest_face`` (the face's rest pose)."""
+    from scipy.spatial import cKDTree
+
+    from fxgen.face.hair import lash_root_lines, strands_at
+
+    g = strands_at(rest_face, ("lashes",)).select("lashes")
+    roots = g.points[g.offsets[:-1]]
+    wet = np.zeros(len(roots), bool)
+    for side in sides:
+        lines = lash_root_lines(rest_face, side)
+        if not lines:
+            continue
+        d, _ = cKDTree(lines["lower"]).query(roots)
+        wet |= d <= WET_ROOT_REACH_MM
+    return np.flatnonzero(wet)
+
+
+def _clumped(cp: np.ndarray, counts: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """The control points of curves ``chosen`` (indices, in lid order), each run of
+    :data:`CLUMP_SIZE` pulled together (module notes), their mirrored ends kept."""
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    out = []
+    for k in range(0, len(chosen), CLUMP_SIZE):
+        run = chosen[k:k + CLUMP_SIZE]
+        curves = [cp[starts[i]:starts[i] + counts[i]].copy() for i in run]
+        m = min(len(c) for c in curves)
+        if len({len(c) for c in curves}) == 1 and len(curves) > 1:
+            inner = np.stack([c[1:m - 1, :3] for c in curves])  # the strands' own points
+            mean = inner.mean(axis=0)
+            w = np.linspace(0.0, 1.0, m - 2)[:, None] ** 1.5 * CLUMP_PULL
+            for c, p in zip(curves, inner):
+                c[1:m - 1, :3] = p + w * (mean - p)
+                c[0, :3] = 2.0 * c[1, :3] - c[2, :3]  # the mirrored ends again
+                c[m - 1, :3] = 2.0 * c[m - 2, :3] - c[m - 3, :3]
+        out.extend(curves)
+    return out
+
+
+def wet_lash_specs(specs: list[HairSpec], face, sides) -> list[HairSpec]:
+    """``specs`` with the lower lashes of eyes ``sides`` (``"l"``, ``"r"``) taken out of the
+    lashes group into a wet, clumped group ``lashes_wet`` (module notes); unchanged without
+    lashes or sides."""
+    sides = tuple(sorted(set(sides)))
+    lashes = next((s for s in specs if s.name == "lashes"), None)
+    if not sides or lashes is None:
+        return specs
+    rest = face.rest_face
+    chosen = rest.memo(("wet_lashes", sides), lambda: _wet_lash_strands(rest, sides))
+    if len(chosen) == 0:
+        return specs
+    counts = lashes.counts
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    dry = np.setdiff1d(np.arange(len(counts)), chosen)
+    dry_cp = np.concatenate([lashes.control_points[starts[i]:starts[i] + counts[i]] for i in dry])
+    wet_curves = _clumped(lashes.control_points, counts, chosen)
+    bsdf = dict(lashes.bsdf, eumelanin=float(lashes.bsdf["eumelanin"]) * WET_DARKEN,
+                longitudinal_roughness=WET_LONGITUDINAL_ROUGHNESS,
+                azimuthal_roughness=WET_AZIMUTHAL_ROUGHNESS)
+    out = []
+    for s in specs:
+        if s is not lashes:
+            out.append(s)
+            continue
+        out.append(HairSpec(s.key, s.name, dry_cp.astype(np.float32), counts[dry], s.bsdf))
+        out.append(HairSpec(HAIR_KEY_PREFIX + "lashes_wet", "lashes_wet",
+                            np.concatenate(wet_curves).astype(np.float32), counts[chosen], bsdf))
+    return out

@@ -177,7 +177,7 @@ class LiveScene:
                 if part.material not in UNRENDERED_PART_MATERIALS:
                     out.meshes.append(("part_" + name.replace(".", "_"), part.mesh.vertices,
                                        None, part.mesh.vertex_normals, None))
-        out.hair = self.renderer.hair_specs(frame)
+        out.hair = self.renderer.hair_specs(frame, with_tear=self.with_tear)
         return out
 
     def update(self, renderer, frame, with_tear: bool) -> bool:

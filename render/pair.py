@@ -351,12 +351,17 @@ class Renderer:
             menisci=frame.lid_menisci(with_tear),
         )
 
-    def hair_specs(self, frame):
+    def hair_specs(self, frame, *, with_tear: bool = False):
         """The hair curves of one image (:func:`render.hair.hair_specs`): the same in both
-        images of a pair; none for a face without hair."""
-        from render.hair import hair_specs
+        images of a pair, but for the lower lashes of an eye whose ``pool`` tear floods its lid
+        margin, wet and clumped in the with-tear image (:func:`render.hair.wet_lash_specs`);
+        none for a face without hair."""
+        from render.hair import hair_specs, wet_lash_specs
 
-        return hair_specs(frame.face)
+        specs = hair_specs(frame.face)
+        if with_tear and frame.pool_sides:
+            specs = wet_lash_specs(specs, frame.face, frame.pool_sides)
+        return specs
 
     def scene_dict(self, frame, *, with_tear: bool = True, moments: bool | None = None,
                    aovs: bool = False) -> dict:
@@ -377,7 +382,7 @@ class Renderer:
         specs = self.shape_specs(frame, with_tear=with_tear)
         skin = skin_parts(next(s for s in specs if s.key == "skin"))
         shapes = build_shapes(render_specs(specs, skin))
-        shapes.update(build_hair_shapes(self.hair_specs(frame)))
+        shapes.update(build_hair_shapes(self.hair_specs(frame, with_tear=with_tear)))
         moments = self.settings.variance if moments is None else bool(moments)
         return scene_dict(self.stim.camera, self.stim.lights, self.settings, shapes,
                           moments=moments, aovs=aovs and not self.scalar), skin

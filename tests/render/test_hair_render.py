@@ -117,3 +117,41 @@ def test04_export_writes_curve_files(variant, ict3):
     assert 'type="bsplinecurve"' in xml and 'type="hair"' in xml
     text = files["curves/hair_lashes.txt"].decode()
     assert len(text.strip().splitlines()) == len(specs[0].control_points) + len(specs[0].counts) - 1
+
+
+def test_wet_lashes_where_a_pool_floods_the_lid(ict3):
+    """With a ``pool`` tear on the left the left eye's lower lashes become their own group,
+    ``lashes_wet``: darker and glossier, the same lashes in every frame, their tips pulled into
+    clumps (each run's tips closer together than the dry ones were) with the roots in place;
+    the lashes of the other lids stay dry and every strand is kept once."""
+    import numpy as np
+
+    import render.hair as rhair
+
+    specs = rhair.hair_specs(ict3)
+    wet = rhair.wet_lash_specs(specs, ict3, {"l"})
+    by = {s.name: s for s in wet}
+    dry0 = next(s for s in specs if s.name == "lashes")
+    assert set(by) == {s.name for s in specs} | {"lashes_wet"}
+    w, d = by["lashes_wet"], by["lashes"]
+    assert 20 < len(w.counts) < 80  # about 55 lower lashes an eye
+    assert len(w.counts) + len(d.counts) == len(dry0.counts)
+    assert w.bsdf["eumelanin"] > dry0.bsdf["eumelanin"]
+    assert w.bsdf["longitudinal_roughness"] < dry0.bsdf["longitudinal_roughness"]
+    assert np.all(w.control_points[:, :3].mean(axis=0)[0] > 0)  # the subject's left: +x
+    chosen = rhair._wet_lash_strands(ict3.rest_face, ("l",))
+    starts0 = np.concatenate([[0], np.cumsum(dry0.counts)[:-1]])
+    starts = np.concatenate([[0], np.cumsum(w.counts)[:-1]])
+    spread_dry, spread_wet = [], []
+    for k in range(0, len(chosen) - rhair.CLUMP_SIZE + 1, rhair.CLUMP_SIZE):
+        idx = range(k, k + rhair.CLUMP_SIZE)
+        tips_w = np.array([w.control_points[starts[i] + w.counts[i] - 2, :3] for i in idx])
+        tips_d = np.array([dry0.control_points[starts0[chosen[i]] + dry0.counts[chosen[i]] - 2, :3]
+                           for i in idx])
+        roots_w = np.array([w.control_points[starts[i] + 1, :3] for i in idx])
+        roots_d = np.array([dry0.control_points[starts0[chosen[i]] + 1, :3] for i in idx])
+        np.testing.assert_allclose(roots_w, roots_d, atol=1e-5)
+        spread_dry.append(np.ptp(tips_d, axis=0).max())
+        spread_wet.append(np.ptp(tips_w, axis=0).max())
+    assert np.mean(spread_wet) < 0.5 * np.mean(spread_dry)
+    assert rhair.wet_lash_specs(specs, ict3, ()) is specs
