@@ -119,6 +119,7 @@ def test04_export_writes_curve_files(variant, ict3):
     assert len(text.strip().splitlines()) == len(specs[0].control_points) + len(specs[0].counts) - 1
 
 
+@pytest.mark.slow
 def test_wet_lashes_where_a_pool_floods_the_lid(ict3):
     """With a ``pool`` tear on the left the left eye's lower lashes become their own group,
     ``lashes_wet``: darker and glossier, the same lashes in every frame, their tips pulled into
