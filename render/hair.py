@@ -1,6 +1,6 @@
 """Hair strands (:mod:`fxgen.face.hair`) as Mitsuba curves with Mitsuba's ``hair`` BSDF.
 
-One ``bsplinecurve`` shape per hair group (``hair_brows``, ``hair_lashes``, ``hair_scalp``),
+One ``bsplinecurve`` shape per hair group (``hair_brows``, ``hair_lashes`` (upper), ``hair_lashes_lower_l`` and ``_r``, ``hair_scalp``),
 each with a ``hair`` BSDF (Chiang et al. 2016) coloured by the group's eumelanin and
 pheomelanin concentrations.
 
@@ -127,8 +127,34 @@ def _hair_specs(face, groups) -> list[HairSpec]:
         if g.n_strands == 0:
             continue
         cp, counts = bspline_control_points(g)
+        if name == "lashes":  # each eye's lower lashes their own shape (:func:`wet_lash_specs`)
+            out.extend(_split_lashes(face, cp, counts, hair_bsdf(*g.pigment[0])))
+            continue
         out.append(HairSpec(HAIR_KEY_PREFIX + name, name, cp, counts, hair_bsdf(*g.pigment[0])))
     return out
+
+
+def _split_lashes(face, cp, counts, bsdf) -> list[HairSpec]:
+    """The lashes as ``lashes`` (the upper ones) and ``lashes_lower_l`` / ``_r`` (each eye's
+    lower lashes: the ones a flooded lid margin wets), in both images of a pair alike."""
+    rest = face.rest_face
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    taken = np.zeros(len(counts), bool)
+    lower = {}
+    for side in ("l", "r"):
+        idx = rest.memo(("lower_lashes", side), lambda side=side: _wet_lash_strands(rest, (side,)))
+        idx = idx[~taken[idx]]
+        taken[idx] = True
+        lower[side] = idx
+
+    def spec(name, idx):
+        pts = (np.concatenate([cp[starts[i]:starts[i] + counts[i]] for i in idx])
+               if len(idx) else np.zeros((0, 4), np.float32))
+        return HairSpec(HAIR_KEY_PREFIX + name, name, pts.astype(np.float32), counts[idx], bsdf)
+
+    out = [spec("lashes", np.flatnonzero(~taken))]
+    out += [spec(f"lashes_lower_{side}", idx) for side, idx in lower.items() if len(idx)]
+    return [s for s in out if len(s.counts)]
 
 
 def curve_file_text(counts, control_points=None) -> str:
@@ -192,10 +218,11 @@ def set_scene_hair(params, spec: HairSpec, *, update: bool = True) -> None:
 # Where a tear-filled eye (a ``pool`` tear) floods its lower lid margin the lower lashes of that
 # eye are wet: a water film makes a hair darker (light no longer scatters at its rough cuticle
 # in air: more enters the fibre and is absorbed) and glossier (the film's smooth surface), and
-# surface tension pulls neighbouring wet lashes together into clumps, tip first. fxgen renders
-# them as their own group, ``lashes_wet``, in the with-tear image only: the lower lashes of the
-# pool's side (roots within :data:`WET_ROOT_REACH_MM` of that lid's lash root line, decided on
-# the rest face so that the same lashes are wet in every frame), with pigment times
+# surface tension pulls neighbouring wet lashes together into clumps, tip first. Each eye's
+# lower lashes are their own hair shape in every image (``lashes_lower_l`` / ``_r``: roots
+# within :data:`WET_ROOT_REACH_MM` of that lid's lash root line, decided on the rest face so
+# that the same lashes are chosen in every frame), so that the rest of the hair is the same
+# shape in both images of a pair; in the with-tear image a pool's side has them with pigment times
 # :data:`WET_DARKEN`, lobe roughness :data:`WET_LONGITUDINAL_ROUGHNESS`, and each run of
 # :data:`CLUMP_SIZE` neighbours pulled toward its mean, by :data:`CLUMP_PULL` at the tip,
 # falling as ``w^1.5`` to 0 at the root.
@@ -252,31 +279,20 @@ def _clumped(cp: np.ndarray, counts: np.ndarray, chosen: np.ndarray) -> np.ndarr
 
 
 def wet_lash_specs(specs: list[HairSpec], face, sides) -> list[HairSpec]:
-    """``specs`` with the lower lashes of eyes ``sides`` (``"l"``, ``"r"``) taken out of the
-    lashes group into a wet, clumped group ``lashes_wet`` (module notes); unchanged without
-    lashes or sides."""
-    sides = tuple(sorted(set(sides)))
-    lashes = next((s for s in specs if s.name == "lashes"), None)
-    if not sides or lashes is None:
-        return specs
-    rest = face.rest_face
-    chosen = rest.memo(("wet_lashes", sides), lambda: _wet_lash_strands(rest, sides))
-    if len(chosen) == 0:
-        return specs
-    counts = lashes.counts
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    dry = np.setdiff1d(np.arange(len(counts)), chosen)
-    dry_cp = np.concatenate([lashes.control_points[starts[i]:starts[i] + counts[i]] for i in dry])
-    wet_curves = _clumped(lashes.control_points, counts, chosen)
-    bsdf = dict(lashes.bsdf, eumelanin=float(lashes.bsdf["eumelanin"]) * WET_DARKEN,
-                longitudinal_roughness=WET_LONGITUDINAL_ROUGHNESS,
-                azimuthal_roughness=WET_AZIMUTHAL_ROUGHNESS)
+    """``specs`` with the lower lashes of eyes ``sides`` (``"l"``, ``"r"``: the groups
+    ``lashes_lower_{side}``) wet and clumped (module notes): the same shapes and curve counts,
+    other control points and BSDF; every other group untouched (the same objects)."""
+    sides = set(sides)
     out = []
     for s in specs:
-        if s is not lashes:
+        side = s.name[len("lashes_lower_"):] if s.name.startswith("lashes_lower_") else None
+        if side not in sides:
             out.append(s)
             continue
-        out.append(HairSpec(s.key, s.name, dry_cp.astype(np.float32), counts[dry], s.bsdf))
-        out.append(HairSpec(HAIR_KEY_PREFIX + "lashes_wet", "lashes_wet",
-                            np.concatenate(wet_curves).astype(np.float32), counts[chosen], bsdf))
+        curves = _clumped(s.control_points, s.counts, np.arange(len(s.counts)))
+        bsdf = dict(s.bsdf, eumelanin=float(s.bsdf["eumelanin"]) * WET_DARKEN,
+                    longitudinal_roughness=WET_LONGITUDINAL_ROUGHNESS,
+                    azimuthal_roughness=WET_AZIMUTHAL_ROUGHNESS)
+        out.append(HairSpec(s.key, s.name, np.concatenate(curves).astype(np.float32), s.counts,
+                            bsdf))
     return out

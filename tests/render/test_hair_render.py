@@ -110,7 +110,7 @@ def test04_export_writes_curve_files(variant, ict3):
     stim = stimulus(ict3, camera={"preset": "frontal"}, times=(0.0,),
                     render={"preset": "draft", "resolution": [16, 16], "spp": 1})
     specs = rhair.hair_specs(ict3)
-    assert [s.key for s in specs] == ["hair_lashes"]
+    assert [s.key for s in specs] == ["hair_lashes", "hair_lashes_lower_l", "hair_lashes_lower_r"]
     scene = scene_dict(stim.camera, stim.lights, stim.settings, {})
     files, _ = scene_files(scene, [], specs)
     xml = files["scene.xml"].decode()
@@ -121,38 +121,39 @@ def test04_export_writes_curve_files(variant, ict3):
 
 @pytest.mark.slow
 def test_wet_lashes_where_a_pool_floods_the_lid(ict3):
-    """With a ``pool`` tear on the left the left eye's lower lashes become their own group,
-    ``lashes_wet``: darker and glossier, the same lashes in every frame, their tips pulled into
-    clumps (each run's tips closer together than the dry ones were) with the roots in place;
-    the lashes of the other lids stay dry and every strand is kept once."""
+    """Each eye's lower lashes are their own shape (``lashes_lower_l`` / ``_r``, about 55 an
+    eye, the same curves whatever the tears); with a ``pool`` tear on the left the left ones
+    become darker and glossier, their tips pulled into clumps (each run's tips closer together
+    than before) with the roots in place and the curve counts kept; every other group is the
+    very same spec, so the rest of the hair is identical in both images of a pair."""
     import numpy as np
 
     import render.hair as rhair
 
     specs = rhair.hair_specs(ict3)
+    by0 = {s.name: s for s in specs}
+    assert {"lashes", "lashes_lower_l", "lashes_lower_r"} <= set(by0)
+    for side in ("l", "r"):
+        assert 20 < len(by0[f"lashes_lower_{side}"].counts) < 80
     wet = rhair.wet_lash_specs(specs, ict3, {"l"})
     by = {s.name: s for s in wet}
-    dry0 = next(s for s in specs if s.name == "lashes")
-    assert set(by) == {s.name for s in specs} | {"lashes_wet"}
-    w, d = by["lashes_wet"], by["lashes"]
-    assert 20 < len(w.counts) < 80  # about 55 lower lashes an eye
-    assert len(w.counts) + len(d.counts) == len(dry0.counts)
-    assert w.bsdf["eumelanin"] > dry0.bsdf["eumelanin"]
-    assert w.bsdf["longitudinal_roughness"] < dry0.bsdf["longitudinal_roughness"]
-    assert np.all(w.control_points[:, :3].mean(axis=0)[0] > 0)  # the subject's left: +x
-    chosen = rhair._wet_lash_strands(ict3.rest_face, ("l",))
-    starts0 = np.concatenate([[0], np.cumsum(dry0.counts)[:-1]])
+    assert [s.name for s in wet] == [s.name for s in specs]
+    for name in by0:
+        if name != "lashes_lower_l":
+            assert by[name] is by0[name]
+    w, d = by["lashes_lower_l"], by0["lashes_lower_l"]
+    np.testing.assert_array_equal(w.counts, d.counts)
+    assert w.bsdf["eumelanin"] > d.bsdf["eumelanin"]
+    assert w.bsdf["longitudinal_roughness"] < d.bsdf["longitudinal_roughness"]
+    assert w.control_points[:, 0].mean() > 0  # the subject's left: +x
     starts = np.concatenate([[0], np.cumsum(w.counts)[:-1]])
     spread_dry, spread_wet = [], []
-    for k in range(0, len(chosen) - rhair.CLUMP_SIZE + 1, rhair.CLUMP_SIZE):
+    for k in range(0, len(w.counts) - rhair.CLUMP_SIZE + 1, rhair.CLUMP_SIZE):
         idx = range(k, k + rhair.CLUMP_SIZE)
-        tips_w = np.array([w.control_points[starts[i] + w.counts[i] - 2, :3] for i in idx])
-        tips_d = np.array([dry0.control_points[starts0[chosen[i]] + dry0.counts[chosen[i]] - 2, :3]
-                           for i in idx])
-        roots_w = np.array([w.control_points[starts[i] + 1, :3] for i in idx])
-        roots_d = np.array([dry0.control_points[starts0[chosen[i]] + 1, :3] for i in idx])
-        np.testing.assert_allclose(roots_w, roots_d, atol=1e-5)
-        spread_dry.append(np.ptp(tips_d, axis=0).max())
-        spread_wet.append(np.ptp(tips_w, axis=0).max())
+        tip = lambda s, i: s.control_points[starts[i] + s.counts[i] - 2, :3]  # noqa: E731
+        root = lambda s, i: s.control_points[starts[i] + 1, :3]  # noqa: E731
+        np.testing.assert_allclose([root(w, i) for i in idx], [root(d, i) for i in idx], atol=1e-5)
+        spread_dry.append(np.ptp([tip(d, i) for i in idx], axis=0).max())
+        spread_wet.append(np.ptp([tip(w, i) for i in idx], axis=0).max())
     assert np.mean(spread_wet) < 0.5 * np.mean(spread_dry)
-    assert rhair.wet_lash_specs(specs, ict3, ()) is specs
+    assert all(a is b for a, b in zip(rhair.wet_lash_specs(specs, ict3, ()), specs))
