@@ -142,8 +142,8 @@ def _integrator_class():
             # "scene": Mitsuba's emitter distribution (sampling_weight); "local": each
             # shading point's own estimate of every emitter's irradiance (:func:`_light_table`)
             self.local = str(props.get("emitter_selection", "scene")) == "local"
-            # The light a smooth dielectric (water, the cornea) reflects, traced at every
-            # such vertex (:meth:`mirror`); False: found only when the path reflects.
+            # The light a smooth dielectric (tear water) reflects, traced at every such
+            # vertex (:meth:`mirror`); False: found only when the path reflects.
             self.mirror_light = bool(props.get("mirror_light", True))
             self.lights = None
 
@@ -176,41 +176,35 @@ def _integrator_class():
             return T, crossed
 
         def mirror(self, scene, si, beta, active):
-            """The light that ``si``'s delta reflection lobe sends along the mirror
-            direction, found by tracing that direction's first segment: ``beta R Le``, with
-            ``R`` the lobe's reflectance (Fresnel's share, times a blend's weight) and ``Le``
-            the emission the mirror ray meets (a light, or the environment where it meets
-            nothing); and where ``si``'s BSDF has such a lobe at all (only lit from outside:
-            inside water or the eye the mirror ray meets no light)."""
-            R = mi.Spectrum(0.0)
-            wo = mi.Vector3f(0.0)
-            bsdf = si.bsdf()
-            go = (active & (mi.Frame3f.cos_theta(si.wi) > 0.0)
-                  & mi.has_flag(bsdf.flags(), mi.BSDFFlags.DeltaReflection))
-            has = mi.Bool(False)
-            # The lobe sampled alone (the context's component): a dielectric's weight is then
-            # its Fresnel reflectance, with pdf 1; a blend's, the nested one's times its
-            # weight. One call per component index the scene's mirror lobes have
-            # (:func:`_mirror_lobes`); a BSDF whose component of that index is no mirror lobe
-            # samples something else, left out by its sampled type.
-            for component in self.mirror_lobes:
-                ctx = mi.BSDFContext()
-                ctx.component = component
-                bs, w = bsdf.sample(ctx, si, 0.0, mi.Point2f(0.5, 0.5), go & ~has)
-                mask = go & ~has & mi.has_flag(bs.sampled_type, mi.BSDFFlags.DeltaReflection)
-                R = dr.select(mask, w, R)
-                wo = dr.select(mask, bs.wo, wo)
-                has |= mask
+            """The light that ``si``'s smooth dielectric (tear water) mirrors, found by tracing
+            the mirror direction's first segment: ``beta R Le``, with ``R`` the Fresnel
+            reflectance (:func:`_mirror_table`: the dielectric's, or a thin sheet's with its
+            inner reflections) and ``Le`` the emission the mirror ray meets (a light, or the
+            environment where it meets nothing); and where ``si`` has such a surface at all
+            (lit from outside only: inside water the mirror ray meets no light). No dispatch
+            over the scene's BSDFs: each one's index of refraction is gathered by its
+            registry id."""
+            ident = dr.reinterpret_array(mi.UInt32, si.bsdf())
+            cos_i = mi.Frame3f.cos_theta(si.wi)
+            eta, thin = mi.Float(0.0), mi.Bool(False)
+            for i, e, t in self.mirror_table:  # a few entries: selects of Python numbers
+                eta = dr.select(ident == i, e, eta)
+                thin = dr.select(ident == i, t, thin)
+            go = active & si.is_valid() & (cos_i > 0.0) & (eta > 0.0)
+            r, _, _, _ = mi.fresnel(cos_i, dr.select(go, eta, 1.5))
+            t = 1.0 - r
+            R = dr.select(thin & (r < 1.0), r + t * t * r / (1.0 - r * r), r)
+            wo = mi.Vector3f(-si.wi.x, -si.wi.y, si.wi.z)
             ray = si.spawn_ray(si.to_world(wo))
-            s = scene.ray_intersect(ray, mi.RayFlags.All, False, has)
-            Le = s.emitter(scene, has).eval(s, has)
-            return dr.select(has, beta * R * Le, 0.0), has
+            s = scene.ray_intersect(ray, mi.RayFlags.All, False, go)
+            Le = s.emitter(scene, go).eval(s, go)
+            return dr.select(go, beta * R * Le, 0.0), go
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
             if self.local:
                 self.lights = _light_table(scene)
             if self.mirror_light:
-                self.mirror_lobes = _mirror_lobes(scene)
+                self.mirror_table = _mirror_table(scene)
             # Traced once, not twice. drjit re-traces a loop's body to drop the state
             # variables the body leaves unchanged: always with its loop optimisations on,
             # else those narrower than the loop. Here they are the ray's time (one value for
@@ -282,7 +276,7 @@ def _integrator_class():
                 # The light the vertex's mirror lobe reflects, traced whichever lobe the path
                 # takes on; the path that takes that lobe then skips the emission it meets.
                 has_mirror = mi.Bool(False)
-                if dr.hint(self.mirror_light and bool(self.mirror_lobes), mode="scalar"):
+                if dr.hint(self.mirror_light and self.mirror_table is not None, mode="scalar"):
                     L_mirror, has_mirror = self.mirror(scene, si, beta, active_next)
                     L += L_mirror
 
@@ -343,21 +337,21 @@ def _integrator_class():
 
 
 
-def _mirror_lobes(scene) -> list[int]:
-    """The component indices of the delta reflection lobes of the scene's BSDFs (a smooth
-    dielectric's, a blend's holding one), sorted."""
-    groups: set[int] = set()
-    seen: set[int] = set()
+def _mirror_table(scene):
+    """The scene's smooth dielectrics (tear water: ``dielectric``, ``thindielectric``) as
+    (BSDF registry id, relative index of refraction, thin sheet) Python tuples, or None
+    without any. A blend that holds a dielectric (the eye's shell with its cornea) is left to
+    sampling: its weight is a texture no table holds. Plain numbers, not arrays: an array made
+    here would be captured by the render's loops, which drjit then records twice."""
+    entries = {}
     for shape in scene.shapes():
         b = shape.bsdf()
-        if b is None or id(b) in seen:
+        if b is None or b.class_name() not in ("SmoothDielectric", "ThinDielectric"):
             continue
-        seen.add(id(b))
-        for i in range(b.component_count()):
-            if mi.has_flag(b.flags(i), mi.BSDFFlags.DeltaReflection):
-                groups.add(i)
-                break
-    return sorted(groups)
+        ident = int(dr.reinterpret_array(mi.UInt32, mi.BSDFPtr(b))[0])
+        entries[ident] = (ident, float(np.asarray(mi.traverse(b)["eta"]).ravel()[0]),
+                          b.class_name() == "ThinDielectric")
+    return list(entries.values()) or None
 
 
 # --- Emitters picked by their estimated irradiance at each shading point ("local") ---------

@@ -155,7 +155,7 @@ class RenderSettings(Model):
     emitter_sampling: Literal["uniform", "contribution", "local"] = "uniform"
     #: ``tearpath`` (:mod:`render.integrator`): ``path`` with shadow rays that see through tears.
     integrator: Literal["path", "volpath", "tearpath"] = "path"
-    #: ``tearpath``: the light that water and the cornea mirror, traced at every such vertex
+    #: ``tearpath``: the light that tear water mirrors, traced at every water vertex
     #: (the mirror direction's first segment; the image's mean is unchanged, its noise in
     #: highlights far lower); False: found only by the paths that happen to reflect, with
     #: probability the Fresnel reflectance (2 to 4 %), as Mitsuba's ``path`` does.
