@@ -245,7 +245,7 @@ def _wet_lash_strands(rest_face, sides) -> np.ndarray:
 
     from fxgen.face.hair import lash_root_lines, strands_at
 
-    g = strands_at(rest_face, ("lashes",)).select("lashes")
+    g = strands_at(rest_face).select("lashes")  # the face's own layout, built once
     roots = g.points[g.offsets[:-1]]
     wet = np.zeros(len(roots), bool)
     for side in sides:
