@@ -40,16 +40,14 @@ SEEDS = (11, 23)
 MASK_THRESHOLD = 0.5
 
 
-def _luminance(rgba) -> np.ndarray:
-    x = np.asarray(rgba, dtype=np.float64)
-    return x[..., 0] * 0.2126 + x[..., 1] * 0.7152 + x[..., 2] * 0.0722
-
-
 def region_noise(a, b, mask) -> float:
-    """Relative RMSE of luminance over ``mask`` from two images of independent seeds."""
-    ya, yb = _luminance(a), _luminance(b)
-    mean = float(((ya + yb) / 2)[mask].mean())
-    return float(np.sqrt(np.mean((ya - yb)[mask] ** 2) / 2.0) / mean) if mean > 0 else 0.0
+    """Relative RMSE of luminance over ``mask`` from two images of independent seeds
+    (:func:`cli.bench_noise.rrmse` against their mean)."""
+    from cli.bench_noise import luminance, rrmse
+
+    ya, yb = luminance(a), luminance(b)
+    mean = (ya + yb) / 2
+    return rrmse(ya, yb, mean, mask) if mean[mask].mean() > 0 else 0.0
 
 
 def _render(camera: dict, resolution, spp: int, seed: int, overrides: dict):
